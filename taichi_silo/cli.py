@@ -1,0 +1,226 @@
+"""Command line: ``python -m taichi_silo scene|list|check|keys|inspect ...``.
+
+Contract: every user error (a bad scene, an unknown name, an unwritable --out, an unstable time step) ends
+with one line on stderr and exit code 2, never a traceback.  A run that a guard stops or that is interrupted
+(Ctrl-C, SIGTERM) still writes the levels it measured, marks the summary incomplete, closes the recording
+and exits 3 (unstable) or 130 (interrupted).
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+from .scene import SceneError, load_scene
+
+EXIT_USAGE = 2
+EXIT_UNSTABLE = 3
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(Exception):
+    pass
+
+
+def scene_dirs() -> list[Path]:
+    dirs = [Path.cwd() / "scenes", Path(__file__).resolve().parent.parent / "scenes"]
+    out = []
+    for d in dirs:
+        if d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
+            out.append(d)
+    return out
+
+
+def available_scenes() -> dict[str, Path]:
+    found = {}
+    for d in scene_dirs():
+        for p in sorted(d.glob("*.toml")):
+            found.setdefault(p.stem, p)
+    return found
+
+
+def resolve_scene(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or os.sep in name_or_path or p.exists():
+        if not p.exists():
+            raise UsageError(f"{p}: scene file not found")
+        return p
+    scenes = available_scenes()
+    if name_or_path in scenes:
+        return scenes[name_or_path]
+    close = difflib.get_close_matches(name_or_path, list(scenes), n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else ""
+    raise UsageError(f"unknown scene {name_or_path!r}{hint} (python -m taichi_silo list shows "
+                     f"{len(scenes)} scenes; a path to a .toml file also works)")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as for every other user error
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m taichi_silo", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    s = sub.add_parser("scene", help="run a scene: fill the tube, write the M_a(M_t) table and Janssen fit")
+    s.add_argument("scene", help="a scene name (scenes/NAME.toml) or a path to a .toml file")
+    s.add_argument("--arch", choices=("cpu", "gpu"), default="cpu",
+                   help="cpu, or gpu = any GPU backend Taichi finds (cuda, vulkan, metal; falls back to cpu)")
+    s.add_argument("--precision", choices=("f32", "f64"), default="f64")
+    s.add_argument("--seed", type=int, default=0, help="seed of grain sizes and pour positions (default 0)")
+    s.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME/)")
+    s.add_argument("--no-record", action="store_true", help="do not write the rerun recording")
+    s.add_argument("--record-every", type=float, default=None, metavar="SECONDS",
+                   help="simulated seconds between recorded frames (default: the scene's "
+                        "[output] record_every, or about 200 frames per run: under ~200 MB for 50k grains)")
+    s.add_argument("--connect", nargs="?", const="", default=None, metavar="URL",
+                   help="also stream live to a running rerun viewer (default URL: rerun's own, "
+                        "rerun+http://127.0.0.1:9876/proxy)")
+    s.add_argument("--quiet", action="store_true", help="no progress display")
+    s.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    sub.add_parser("list", help="list the scenes, one line each")
+    c = sub.add_parser("check", help="print a scene's time-step limits and contact resolution, without running")
+    c.add_argument("scene")
+    sub.add_parser("keys", help="print every scene key with its unit and default (the docs/scenes.md table)")
+    i = sub.add_parser("inspect", help="read a recording (.rrd) back without a viewer and print its results")
+    i.add_argument("file", type=Path)
+    i.add_argument("--csv", type=Path, default=None, help="write the M_a(M_t) table to this CSV file")
+    return p
+
+
+def cmd_list(args) -> int:
+    for name, path in available_scenes().items():
+        try:
+            desc = load_scene(path).scene.description
+        except SceneError as err:
+            desc = f"INVALID: {err}"
+        print(f"{name:<18} {desc}")
+    return 0
+
+
+def cmd_keys(args) -> int:
+    from .docs import scene_keys_markdown
+    print(scene_keys_markdown())
+    return 0
+
+
+def cmd_check(args) -> int:
+    from .guards import timestep_report, MIN_RESOLUTION
+    from .model import Model
+    path = resolve_scene(args.scene)
+    scene = load_scene(path)
+    model = Model.from_scene(scene)
+    r = timestep_report(model, scene.time.dt)
+    print(f"scene {scene.name} ({path}): {scene.grain_count} grains of {scene.d_mean * 1e3:.2f} mm")
+    print(f"  dt                      {r['dt']:.3g} s")
+    print(f"  stability limit         {r['dt_stable']:.3g} s  (packing bound; single contact "
+          f"{r['dt_single_contact']:.3g} s)  -> {'ok' if r['stable'] else 'REFUSED'}")
+    print(f"  contact time t_c        {r['t_contact']:.3g} s = {r['resolution']:.1f} steps "
+          f"(want >= {MIN_RESOLUTION}) -> {'ok' if r['resolved'] else 'WARNING'}")
+    print(f"  stiffest k_n            {r['k_n_max']:.4g} N/m on the lightest grain, {r['m_min']:.3g} kg")
+    return 0 if r["stable"] else EXIT_USAGE
+
+
+def _prepare_out(out: Path) -> Path:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise UsageError(f"--out {out}: cannot write there ({err.strerror or err})") from None
+    return out
+
+
+def cmd_scene(args) -> int:
+    from . import runtime
+    from .guards import StepTooLarge, check_timestep
+    from .model import Model
+    path = resolve_scene(args.scene)
+    scene = load_scene(path)
+    out = _prepare_out(args.out or Path("out") / scene.name)
+    model = Model.from_scene(scene, args.seed)
+    try:
+        warnings = check_timestep(model, scene.time.dt, str(path))
+    except StepTooLarge as err:
+        raise UsageError(str(err)) from None
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    info = runtime.init(args.arch, args.precision, cpu_threads=args.threads)
+    from .engine import Engine
+    from .guards import timestep_report
+    from .output import provenance, write_outputs
+    from .progress import Progress
+    from .protocol import FillRun, Interrupted
+    prov = provenance(scene, info, args.seed)
+    observers = [Progress(enabled=not args.quiet)]
+    rrd = None
+    if not args.no_record and (scene.output.record or args.connect is not None):
+        from .record import Recorder, default_record_every
+        every = args.record_every or scene.output.record_every or default_record_every(scene)
+        rrd = out / f"{scene.name}.rrd"
+        observers.append(Recorder(rrd if scene.output.record and not args.no_record else None, scene, model,
+                                  every, connect=args.connect, provenance=prov))
+    engine = Engine(model)
+    run = FillRun(scene, engine, model, seed=args.seed, observers=observers)
+
+    def _term(signum, frame):
+        raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        print(f"taichi_silo: {scene.name}: {model.capacity} grains in {scene.fill.batch_count}-grain batches, "
+              f"dt {scene.time.dt:g} s, {info.arch} {info.precision}, seed {args.seed} -> {out}/",
+              file=sys.stderr)
+        result = run.run()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    doc = write_outputs(out, scene, result, prov, timestep_report(model, scene.time.dt))
+    print_summary(doc, out, rrd)
+    if result.status == "unstable":
+        print(f"taichi_silo: {result.reason}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    if result.status == "interrupted":
+        print(f"taichi_silo: {result.reason}; {len(result.levels)} levels kept", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def print_summary(doc: dict, out: Path, rrd: Path | None):
+    fit = doc["fit"]
+    print(f"\n{doc['scene']}: {doc['status']}, {doc['levels_measured']}/{doc['levels_planned']} levels, "
+          f"{doc['grains']} grains, {doc['steps']} steps, {doc['sim_time_s']:.2f} s simulated in "
+          f"{doc['wall_time_s']:.1f} s")
+    if fit:
+        print(f"  Janssen fit  M_a = M_sat (1 - exp(-M_t / M_sat))")
+        print(f"    M_sat      = {fit['m_sat'] * 1e3:.1f} +- {fit['m_sat_err'] * 1e3:.1f} g"
+              f"   (fit rms residual {fit['rms_residual'] * 1e3:.2f} g, R^2 {fit['r2']:.4f})")
+        print(f"    lambda     = {fit['lambda_m'] * 1e3:.1f} mm = {fit['lambda_over_d']:.1f} d   "
+              f"(bulk density {fit['bulk_density_kg_m3']:.0f} kg/m^3)")
+        print(f"    mu_w K     = {fit['mu_w_K']:.3f}")
+        print(f"    M_a / M_t at the last level = {fit['m_a_over_m_t_last']:.3f}")
+    if doc["unsettled_levels"]:
+        print(f"  warning: levels {doc['unsettled_levels']} did not reach the settling criterion")
+    print(f"  table {out / 'levels.csv'}, summary {out / 'summary.json'}" + (f", recording {rrd}" if rrd else ""))
+
+
+def main(argv=None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        if args.cmd == "inspect":
+            from .inspect_rrd import cmd_inspect
+            return cmd_inspect(args)
+        return {"scene": cmd_scene, "list": cmd_list, "check": cmd_check, "keys": cmd_keys}[args.cmd](args)
+    except (SceneError, UsageError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

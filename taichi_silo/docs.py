@@ -1,0 +1,34 @@
+"""docs/scenes.md's key table, written from the schema in scene.py (so the docs cannot drift)."""
+from __future__ import annotations
+
+from dataclasses import MISSING, fields
+
+from .scene import TABLES, Material, Pair
+
+
+def _default(f) -> str:
+    if f.default is MISSING:
+        return "required"
+    v = f.default
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, str):
+        return f'"{v}"' if v else '""'
+    if isinstance(v, float):
+        return "from mixing rule" if v == -1.0 else f"{v:.4g}"
+    return str(v)
+
+
+def scene_keys_markdown() -> str:
+    rows = ["| table | key | unit | default | meaning |", "|---|---|---|---|---|"]
+    tables = list(TABLES.items())
+    tables.insert(3, ("materials.NAME", Material))
+    tables.insert(4, ("pairs.grain_grain / grain_wall / grain_base", Pair))
+    for name, cls in tables:
+        for f in fields(cls):
+            md = f.metadata
+            doc = md.get("doc", "")
+            if md.get("choices"):
+                doc += f" (one of: {', '.join(md['choices'])})"
+            rows.append(f"| [{name}] | {f.name} | {md.get('unit', '') or '-'} | {_default(f)} | {doc} |")
+    return "\n".join(rows)

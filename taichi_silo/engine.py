@@ -1,0 +1,400 @@
+"""Engine: the Taichi state and kernels for one settling column.
+
+Contract
+- ``Engine(model)`` allocates the per-grain state (SoA fields) for ``model.capacity`` grains; only the first
+  ``n_active`` grains take part in a step.  Rotation fields and tangential-history slots exist only when the
+  scene's effects need them.
+- ``step(n_active, dt, steps)`` advances ``steps`` times, each: bin grains into the uniform grid (counting
+  sort: count, serial scan, serial scatter, so ids in a cell are in ascending order and every run is
+  reproducible), gather forces (each grain sums its own contacts: no atomics), integrate with semi-implicit
+  (symplectic) Euler: v += a dt, then x += v dt, then omega += alpha dt.
+- Walls exert forces through the same contact law: the cylinder's inner surface and the base plate.  Each
+  grain stores the vertical force the base and the wall exert on it; ``wall_forces()`` sums them in f64 in a
+  serial loop (reproducible).
+- Overflow of the tangential-history slots raises a flag that ``diagnostics()`` reports; nothing is dropped
+  silently.
+
+Contact law: linear spring-dashpot normal force (clamped at zero: no attraction), Cundall-Strack tangential
+spring on the accumulated tangential displacement, rotated into the current tangent plane each step and
+truncated at the Coulomb limit, plus a tangential dashpot (PHYSICS.md section 3; the LAMMPS
+gran/hooke/history scheme).
+"""
+
+import numpy as np
+import taichi as ti
+
+from .grid import Grid
+from .model import PAIRS, Model
+
+# indices into the parameter field
+P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP = range(8)
+P_ZETA = 8                  # + pair index
+P_MU = P_ZETA + len(PAIRS)  # + pair index
+P_COUNT = P_MU + len(PAIRS)
+GG, GW, GB = range(3)
+
+# diagnostics slots
+(D_EK, D_EP, D_NONFINITE, D_OUTSIDE, D_OVERLAP, D_OVERLAP_I, D_VMAX, D_ZTOP, D_NONFINITE_I, D_OUTSIDE_I,
+ D_COUNT) = range(11)
+
+
+@ti.func
+def contact_force(n, delta, v_c, m_eff, k_n, zeta, kt_ratio, etat_ratio, mu, s, dt,
+                  friction: ti.template()):
+    """Force on grain i from one contact and the new tangential spring.
+
+    n: unit normal pointing into grain i; delta > 0: overlap; v_c: velocity of i's contact point relative to
+    the partner's; s: stored tangential displacement.  Returns (force, s_new, |F_n|).
+    """
+    eta_n = 2.0 * zeta * ti.sqrt(m_eff * k_n)
+    v_n = v_c.dot(n)
+    f_n = ti.max(k_n * delta - eta_n * v_n, 0.0)   # no attraction at the end of contact
+    force = f_n * n
+    s_new = ti.Vector([0.0, 0.0, 0.0], dt=float)
+    if ti.static(friction):
+        v_t = v_c - v_n * n
+        # rotate the stored displacement into the current tangent plane, keeping its length
+        s_len = s.norm()
+        s_p = s - s.dot(n) * n
+        sp_len = s_p.norm()
+        if sp_len > 0.0:
+            s_p *= s_len / sp_len
+        s_new = s_p + v_t * dt
+        k_t = kt_ratio * k_n
+        eta_t = etat_ratio * eta_n
+        f_t = -k_t * s_new - eta_t * v_t
+        ft_len = f_t.norm()
+        f_max = mu * f_n
+        if ft_len > f_max:
+            if ft_len > 0.0:
+                f_t *= f_max / ft_len
+            s_new = -(f_t + eta_t * v_t) / k_t
+        force += f_t
+    return force, s_new, f_n
+
+
+@ti.data_oriented
+class Engine:
+    def __init__(self, model: Model):
+        self.model = model
+        fx = model.scene.effects
+        self.rotation = bool(fx.rotation)
+        self.grain_friction = bool(fx.grain_friction)
+        self.wall_friction = bool(fx.wall_friction)
+        self.base_friction = bool(fx.base_friction)
+        self.gravity_on = bool(fx.gravity)
+        n = model.capacity
+        self.capacity = n
+        self.slots = model.slots
+        self.x = ti.Vector.field(3, float, n)
+        self.v = ti.Vector.field(3, float, n)
+        self.f = ti.Vector.field(3, float, n)
+        self.radius = ti.field(float, n)
+        self.mass = ti.field(float, n)
+        self.base_fz = ti.field(ti.f64, n)
+        self.wall_fz = ti.field(ti.f64, n)
+        self.overlap = ti.field(float, n)
+        if self.rotation:
+            self.w = ti.Vector.field(3, float, n)
+            self.tq = ti.Vector.field(3, float, n)
+            self.inv_inertia = ti.field(float, n)
+        if self.grain_friction:
+            self.partner = ti.field(ti.i32, (n, self.slots))
+            self.spring = ti.Vector.field(3, float, (n, self.slots))
+            self.slot_count = ti.field(ti.i32, n)
+        if self.wall_friction:
+            self.spring_wall = ti.Vector.field(3, float, n)
+        if self.base_friction:
+            self.spring_base = ti.Vector.field(3, float, n)
+        self.par = ti.field(float, P_COUNT)
+        self.diag = ti.field(ti.f64, D_COUNT)
+        self.sums = ti.field(ti.f64, 4)
+        self.overflow = ti.field(ti.i32, ())
+        self.grid = Grid(n, model.dims, model.cell, model.origin)
+        self.nz = model.dims[2]
+        self._upload(model)
+
+    def _upload(self, m: Model):
+        par = np.zeros(P_COUNT)
+        par[P_GZ] = -m.gravity
+        par[P_R] = m.tube_radius
+        par[P_ZB] = m.base_z
+        par[P_TOP] = m.base_z + m.scene.silo.height
+        par[P_KNA], par[P_KNB] = m.kn_a, m.kn_b
+        par[P_KT], par[P_ETAT] = m.kt_ratio, m.etat_ratio
+        for k, name in enumerate(PAIRS):
+            par[P_ZETA + k] = m.pairs[name].zeta
+            par[P_MU + k] = m.pairs[name].friction
+        self.par.from_numpy(par.astype(self.par.to_numpy().dtype))
+        self.radius.from_numpy(m.radius.astype(self.radius.to_numpy().dtype))
+        self.mass.from_numpy(m.mass.astype(self.mass.to_numpy().dtype))
+        if self.rotation:
+            self.inv_inertia.from_numpy((1.0 / (0.4 * m.mass * m.radius ** 2)).astype(
+                self.inv_inertia.to_numpy().dtype))
+
+    # ------------------------------------------------------------------ host API
+    def set_base_z(self, z: float):
+        self.par[P_ZB] = z
+
+    def insert(self, start, pos, vel):
+        """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities."""
+        self._insert(start, len(pos), np.ascontiguousarray(pos, dtype=np.float64),
+                     np.ascontiguousarray(vel, dtype=np.float64))
+
+    @ti.kernel
+    def _insert(self, start: ti.i32, count: ti.i32, pos: ti.types.ndarray(), vel: ti.types.ndarray()):
+        for k in range(count):
+            i = start + k
+            self.x[i] = ti.Vector([pos[k, 0], pos[k, 1], pos[k, 2]], dt=float)
+            self.v[i] = ti.Vector([vel[k, 0], vel[k, 1], vel[k, 2]], dt=float)
+            if ti.static(self.rotation):
+                self.w[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.grain_friction):
+                self.slot_count[i] = 0
+            if ti.static(self.wall_friction):
+                self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.base_friction):
+                self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+
+    def set_state(self, x, v, w=None):
+        """Overwrite the whole state (tests and benchmarks); history is cleared."""
+        n = len(x)
+        self.insert(0, x, v)
+        if w is not None and self.rotation:
+            wf = self.w.to_numpy()
+            wf[:n] = w
+            self.w.from_numpy(wf)
+
+    def set_active_height(self, z_top: float):
+        """Grains are expected below z_top: the grid is built over the cell layers up to there only."""
+        self.nz = self.grid.layers_below(z_top)
+
+    def step(self, n_active: int, dt: float, steps: int = 1):
+        nz = self.nz
+        for _ in range(steps):
+            self._step(n_active, dt, nz)
+
+    def positions(self, n: int) -> np.ndarray:
+        return self.x.to_numpy()[:n]
+
+    def velocities(self, n: int) -> np.ndarray:
+        return self.v.to_numpy()[:n]
+
+    def spins(self, n: int) -> np.ndarray:
+        return self.w.to_numpy()[:n] if self.rotation else np.zeros((n, 3))
+
+    def forces(self, n: int) -> np.ndarray:
+        return self.f.to_numpy()[:n]
+
+    def wall_forces(self, n):
+        """(vertical force of the base on the grains, vertical force of the side wall on the grains), N."""
+        self._sum_wall(n)
+        s = self.sums.to_numpy()
+        return float(s[0]), float(s[1])
+
+    def diagnostics(self, n: int) -> dict:
+        self._diagnose(n)
+        d = self.diag.to_numpy()
+        return {"e_kin": d[D_EK], "e_pot": d[D_EP], "nonfinite": int(d[D_NONFINITE]),
+                "outside": int(d[D_OUTSIDE]), "max_overlap_ratio": d[D_OVERLAP],
+                "max_overlap_grain": int(d[D_OVERLAP_I]), "v_max": d[D_VMAX],
+                "slot_overflow": int(self.overflow[None]), "z_top": d[D_ZTOP],
+                "nonfinite_grain": int(d[D_NONFINITE_I]), "outside_grain": int(d[D_OUTSIDE_I])}
+
+    # ------------------------------------------------------------------ kernels
+    @ti.kernel
+    def _sum_wall(self, n: ti.i32):
+        for k in range(4):
+            self.sums[k] = 0.0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            self.sums[0] += self.base_fz[i]
+            self.sums[1] += self.wall_fz[i]
+
+    @ti.kernel
+    def _diagnose(self, n: ti.i32):
+        for k in range(D_COUNT):
+            self.diag[k] = 0.0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            xi = self.x[i]
+            vi = self.v[i]
+            m = self.mass[i]
+            ek = 0.5 * m * vi.dot(vi)
+            if ti.static(self.rotation):
+                wi = self.w[i]
+                ek += 0.5 * wi.dot(wi) / self.inv_inertia[i]
+            self.diag[D_EK] += ek
+            self.diag[D_EP] += m * (-self.par[P_GZ]) * (xi[2] - self.par[P_ZB])
+            finite = 1
+            for c in ti.static(range(3)):
+                if not (ti.abs(xi[c]) < 1e30 and ti.abs(vi[c]) < 1e30):  # NaN compares false
+                    finite = 0
+            if finite == 0:
+                if self.diag[D_NONFINITE] == 0.0:
+                    self.diag[D_NONFINITE_I] = i
+                self.diag[D_NONFINITE] += 1.0
+            rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
+            if rho > self.par[P_R] or xi[2] < self.par[P_ZB] - self.radius[i] or xi[2] > self.par[P_TOP]:
+                if self.diag[D_OUTSIDE] == 0.0:
+                    self.diag[D_OUTSIDE_I] = i
+                self.diag[D_OUTSIDE] += 1.0
+            if self.overlap[i] > self.diag[D_OVERLAP]:
+                self.diag[D_OVERLAP] = self.overlap[i]
+                self.diag[D_OVERLAP_I] = i
+            sp = vi.norm()
+            if sp > self.diag[D_VMAX]:
+                self.diag[D_VMAX] = sp
+            top = xi[2] + self.radius[i]
+            if top > self.diag[D_ZTOP]:
+                self.diag[D_ZTOP] = top
+
+    @ti.kernel
+    def _step(self, n: ti.i32, dt: float, nz: ti.i32):
+        self.grid.build(self.x, n, nz)
+        self._forces(n, dt, nz)
+        self._integrate(n, dt)
+
+    @ti.func
+    def _forces(self, n, dt, nz):
+        kna = self.par[P_KNA]
+        knb = self.par[P_KNB]
+        kt_ratio = self.par[P_KT]
+        etat_ratio = self.par[P_ETAT]
+        big_r = self.par[P_R]
+        z_base = self.par[P_ZB]
+        for i in range(n):
+            xi = self.x[i]
+            vi = self.v[i]
+            ri = self.radius[i]
+            mi = self.mass[i]
+            wi = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.rotation):
+                wi = self.w[i]
+            fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            ovl = 0.0
+            old_count = 0
+            new_count = 0
+            if ti.static(self.grain_friction):
+                old_count = self.slot_count[i]
+                new_count = old_count
+            zeta = self.par[P_ZETA + GG]
+            mu = self.par[P_MU + GG]
+            c = self.grid.cell_coords_clamped(xi, nz)
+            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
+                lo, hi = self.grid.row_range(c, dy, dz, nz)
+                for kk in range(lo, hi):
+                    j = self.grid.sorted_id[kk]
+                    if j != i:
+                        d = xi - self.x[j]
+                        dist2 = d.dot(d)
+                        rj = self.radius[j]
+                        rs = ri + rj
+                        if dist2 < rs * rs and dist2 > 0.0:
+                            dist = ti.sqrt(dist2)
+                            nrm = d / dist
+                            delta = rs - dist
+                            ovl = ti.max(ovl, delta / ri)
+                            mj = self.mass[j]
+                            m_eff = mi * mj / (mi + mj)
+                            k_n = kna * rs + knb
+                            v_c = vi - self.v[j]
+                            if ti.static(self.rotation):
+                                v_c -= (ri * wi + rj * self.w[j]).cross(nrm)
+                            s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                            slot = -1
+                            if ti.static(self.grain_friction):
+                                for k in range(old_count):
+                                    if self.partner[i, k] == j:
+                                        slot = k
+                                        s_old = self.spring[i, k]
+                                        break
+                            force, s_new, f_n = contact_force(nrm, delta, v_c, m_eff, k_n, zeta, kt_ratio,
+                                                              etat_ratio, mu, s_old, dt, self.grain_friction)
+                            if ti.static(self.grain_friction):
+                                if slot < 0:
+                                    if new_count < self.slots:
+                                        slot = new_count
+                                    else:
+                                        self.overflow[None] = 1
+                                    new_count += 1
+                                if slot >= 0:
+                                    self.partner[i, slot] = -(j + 2)   # mark: seen this step
+                                    self.spring[i, slot] = s_new
+                            fi += force
+                            if ti.static(self.rotation):
+                                ti_ += (-ri * nrm).cross(force)
+            if ti.static(self.grain_friction):
+                # keep the slots seen this step, in order; contacts that ended are freed
+                w_ = 0
+                for k in range(ti.min(new_count, self.slots)):
+                    p = self.partner[i, k]
+                    if p < -1:
+                        self.partner[i, w_] = -p - 2
+                        self.spring[i, w_] = self.spring[i, k]
+                        w_ += 1
+                self.slot_count[i] = w_
+            # side wall: inner surface of the cylinder of radius R
+            rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
+            delta_w = ri + rho - big_r
+            fw = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if delta_w > 0.0 and rho > 0.0:
+                nrm = ti.Vector([-xi[0] / rho, -xi[1] / rho, 0.0], dt=float)
+                v_c = vi
+                if ti.static(self.rotation):
+                    v_c -= ri * wi.cross(nrm)
+                s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                if ti.static(self.wall_friction):
+                    s_old = self.spring_wall[i]
+                force, s_new, f_n = contact_force(nrm, delta_w, v_c, mi, kna * 2.0 * ri + knb,
+                                                  self.par[P_ZETA + GW], kt_ratio, etat_ratio,
+                                                  self.par[P_MU + GW], s_old, dt, self.wall_friction)
+                if ti.static(self.wall_friction):
+                    self.spring_wall[i] = s_new
+                if ti.static(self.rotation):
+                    ti_ += (-ri * nrm).cross(force)
+                fw = force
+                ovl = ti.max(ovl, delta_w / ri)
+            elif ti.static(self.wall_friction):
+                self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            # base plate at z = z_base, normal +z
+            delta_b = ri - (xi[2] - z_base)
+            fb = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if delta_b > 0.0:
+                nrm = ti.Vector([0.0, 0.0, 1.0], dt=float)
+                v_c = vi
+                if ti.static(self.rotation):
+                    v_c -= ri * wi.cross(nrm)
+                s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                if ti.static(self.base_friction):
+                    s_old = self.spring_base[i]
+                force, s_new, f_n = contact_force(nrm, delta_b, v_c, mi, kna * 2.0 * ri + knb,
+                                                  self.par[P_ZETA + GB], kt_ratio, etat_ratio,
+                                                  self.par[P_MU + GB], s_old, dt, self.base_friction)
+                if ti.static(self.base_friction):
+                    self.spring_base[i] = s_new
+                if ti.static(self.rotation):
+                    ti_ += (-ri * nrm).cross(force)
+                fb = force
+                ovl = ti.max(ovl, delta_b / ri)
+            elif ti.static(self.base_friction):
+                self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            self.f[i] = fi + fw + fb
+            self.base_fz[i] = ti.cast(fb[2], ti.f64)
+            self.wall_fz[i] = ti.cast(fw[2], ti.f64)
+            self.overlap[i] = ovl
+            if ti.static(self.rotation):
+                self.tq[i] = ti_
+
+    @ti.func
+    def _integrate(self, n, dt):
+        gz = self.par[P_GZ]
+        for i in range(n):
+            a = self.f[i] / self.mass[i]
+            a[2] += gz
+            v = self.v[i] + a * dt          # semi-implicit Euler: velocity first ...
+            self.v[i] = v
+            self.x[i] += v * dt             # ... then position with the new velocity
+            if ti.static(self.rotation):
+                self.w[i] += self.tq[i] * self.inv_inertia[i] * dt

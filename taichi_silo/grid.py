@@ -1,0 +1,105 @@
+"""Uniform-grid neighbour search: counting sort of grains into cells, rebuilt on the device every step.
+
+Contract
+- ``Grid(capacity, dims, cell, origin)`` allocates the cell arrays once; ``build(x, n)`` (a ``ti.func`` to be
+  called at the top level of a kernel) bins the first n grains: atomic count per cell, serial exclusive scan
+  (PRACTICE.md: no prefix-sum executor on the CPU backend; a serial scan of 1e5 cells costs well under a
+  millisecond), and a serial scatter so that ids within a cell are ascending (deterministic force order).
+- Cells are at least one largest grain diameter on each side, so every contact of a grain is found in the
+  3 x 3 x 3 cells around it.  Cells are laid out x fastest, so the three cells of one (y, z) row are
+  contiguous in ``sorted_id``: ``row_range(c, dy, dz)`` gives that slice.
+- Grains outside the grid are binned into the nearest border cell (clamping keeps neighbouring grains in
+  neighbouring cells, so no contact is ever missed); the run-time guards report such grains.
+"""
+
+import numpy as np
+import taichi as ti
+
+
+@ti.data_oriented
+class Grid:
+    def __init__(self, capacity: int, dims: tuple, cell: tuple, origin: tuple):
+        self.dims = tuple(int(d) for d in dims)
+        self.cell_count_total = self.dims[0] * self.dims[1] * self.dims[2]
+        self.count = ti.field(ti.i32, self.cell_count_total)
+        self.start = ti.field(ti.i32, self.cell_count_total + 1)
+        self.fill = ti.field(ti.i32, self.cell_count_total)
+        self.cell_of = ti.field(ti.i32, capacity)
+        self.sorted_id = ti.field(ti.i32, capacity)
+        self.geom = ti.field(float, 6)     # origin xyz, 1 / cell edge xyz
+        self.shape = ti.field(ti.i32, 3)
+        self.geom.from_numpy(np.array(
+            list(origin) + [1.0 / c for c in cell], dtype=self.geom.to_numpy().dtype))
+        self.shape.from_numpy(np.array(self.dims, dtype="int32"))
+
+    @ti.func
+    def cell_coords_clamped(self, p, nz):
+        c = self.cell_coords(p)
+        c[2] = ti.min(c[2], nz - 1)
+        return c
+
+    @ti.func
+    def cell_coords(self, p):
+        c = ti.Vector([0, 0, 0])
+        for a in ti.static(range(3)):
+            k = ti.cast(ti.floor((p[a] - self.geom[a]) * self.geom[3 + a]), ti.i32)
+            c[a] = ti.min(ti.max(k, 0), self.shape[a] - 1)
+        return c
+
+    @ti.func
+    def cell_index(self, c):
+        return (c[2] * self.shape[1] + c[1]) * self.shape[0] + c[0]
+
+    @ti.func
+    def row_range(self, c, dy, dz, nz):
+        """Slice [lo, hi) of sorted_id holding cells (c.x-1 .. c.x+1, c.y+dy, c.z+dz); empty off the grid."""
+        lo = 0
+        hi = 0
+        y = c[1] + dy
+        z = c[2] + dz
+        if 0 <= y < self.shape[1] and 0 <= z < nz:
+            x0 = ti.max(c[0] - 1, 0)
+            x1 = ti.min(c[0] + 1, self.shape[0] - 1)
+            row = (z * self.shape[1] + y) * self.shape[0]
+            lo = self.start[row + x0]
+            hi = self.start[row + x1 + 1]
+        return lo, hi
+
+    @ti.func
+    def build(self, x, n, nz):
+        """Bin the first n grains into the lowest nz layers of cells (grains above go to the top layer).
+
+        On the CPU every loop here is serial: each parallel loop costs a thread-pool round trip (about
+        10-40 us on 2 cores), more than serially counting tens of thousands of grains.
+        """
+        cells = self.shape[0] * self.shape[1] * nz
+        ti.loop_config(serialize=True)
+        for c in range(cells):
+            self.count[c] = 0
+            self.fill[c] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            c = self.cell_index(self.cell_coords_clamped(x[i], nz))
+            self.cell_of[i] = c
+            self.count[c] += 1
+        ti.loop_config(serialize=True)
+        for c in range(cells + 1):
+            if c == 0:
+                self.start[0] = 0
+            else:
+                self.start[c] = self.start[c - 1] + self.count[c - 1]
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            c = self.cell_of[i]
+            self.sorted_id[self.start[c] + self.fill[c]] = i
+            self.fill[c] += 1
+
+    def layers_below(self, z: float) -> int:
+        """Number of cell layers needed to hold grains up to height z (at least 1, at most all)."""
+        g = self.geom.to_numpy()
+        k = int((z - g[2]) * g[5]) + 2
+        return max(1, min(self.dims[2], k))
+
+    def neighbours_numpy(self):
+        """(start, sorted_id) as numpy arrays, for tests."""
+        return self.start.to_numpy(), self.sorted_id.to_numpy()

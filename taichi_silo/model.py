@@ -1,0 +1,137 @@
+"""Model: everything constant for one run, derived from a Scene in plain Python.
+
+Contract: ``Model.from_scene(scene, seed)`` resolves materials into per-pair contact parameters (the mixing
+rule: a pair value is the geometric mean of the two materials' values unless ``[pairs.*]`` overrides it),
+draws every grain's diameter (seeded), and sizes the neighbour grid.  The engine reads these numbers from
+Taichi fields, so one compiled kernel serves every scene with the same effects.
+
+Linear spring-dashpot (PHYSICS.md section 3): k_n = a * d_pair + b with d_pair = r_i + r_j (a wall counts as
+the grain's own diameter), eta_n = 2 zeta sqrt(m_eff k_n), zeta = -ln e / sqrt(ln^2 e + pi^2),
+k_t = k_t_ratio * k_n, eta_t = tangential_damping_ratio * eta_n.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+G = 9.81
+PAIRS = ("grain_grain", "grain_wall", "grain_base")
+SLOTS = 16  # tangential-history slots per grain (12 touching equal spheres at most, plus margin)
+
+
+def zeta_from_restitution(e: float) -> float:
+    """Damping ratio of the linear spring-dashpot for restitution e (exact for a contact that may pull)."""
+    if e >= 1.0:
+        return 0.0
+    le = math.log(e)
+    return -le / math.sqrt(le * le + math.pi * math.pi)
+
+
+def restitution_from_zeta(zeta: float) -> float:
+    return math.exp(-zeta * math.pi / math.sqrt(1 - zeta * zeta))
+
+
+def _mix(a: float, b: float) -> float:
+    return math.sqrt(a * b)
+
+
+@dataclass(frozen=True)
+class PairParams:
+    restitution: float
+    friction: float
+    rolling_friction: float
+
+    @property
+    def zeta(self) -> float:
+        return zeta_from_restitution(self.restitution)
+
+
+@dataclass
+class Model:
+    scene: Scene
+    seed: int
+    capacity: int
+    radius: np.ndarray          # (capacity,) m
+    mass: np.ndarray            # (capacity,) kg
+    tube_radius: float
+    base_z: float
+    kn_a: float                 # k_n = kn_a * d_pair + kn_b
+    kn_b: float
+    kt_ratio: float
+    etat_ratio: float
+    pairs: dict                 # name -> PairParams
+    gravity: float
+    cell: tuple                 # grid cell edges (x, y, z), each >= the largest diameter
+    dims: tuple                 # (nx, ny, nz)
+    origin: tuple               # lower corner of the grid
+    slots: int = SLOTS
+
+    @classmethod
+    def from_scene(cls, scene: Scene, seed: int = 0) -> "Model":
+        n = scene.grain_count
+        rng = np.random.default_rng(seed)
+        gm = scene.grain_material
+        if scene.grains.diameter > 0:
+            d = np.full(n, scene.grains.diameter)
+        else:
+            d = rng.uniform(scene.grains.diameter_min, scene.grains.diameter_max, n)
+        radius = 0.5 * d
+        mass = gm.density * math.pi / 6 * d ** 3
+        c = scene.contact
+        if c.stiffness_rule == "E_d":
+            kn_a, kn_b = gm.youngs_modulus, 0.0
+        elif c.stiffness_rule == "E_r":
+            kn_a, kn_b = 0.5 * gm.youngs_modulus, 0.0
+        else:
+            kn_a, kn_b = 0.0, c.k_n
+        wall = scene.materials[scene.silo.wall_material]
+        base = scene.materials[scene.silo.base_material or scene.silo.wall_material]
+        pairs = {}
+        for name, other in zip(PAIRS, (gm, wall, base)):
+            ov = getattr(scene.pairs, name)
+            pairs[name] = PairParams(
+                restitution=ov.restitution if ov.restitution >= 0 else _mix(gm.restitution, other.restitution),
+                friction=ov.friction if ov.friction >= 0 else _mix(gm.friction, other.friction),
+                rolling_friction=(ov.rolling_friction if ov.rolling_friction >= 0
+                                  else _mix(gm.rolling_friction, other.rolling_friction)))
+        fx = scene.effects
+        if not fx.grain_friction:
+            pairs["grain_grain"] = PairParams(pairs["grain_grain"].restitution, 0.0, 0.0)
+        if not fx.wall_friction:
+            pairs["grain_wall"] = PairParams(pairs["grain_wall"].restitution, 0.0, 0.0)
+        if not fx.base_friction:
+            pairs["grain_base"] = PairParams(pairs["grain_base"].restitution, 0.0, 0.0)
+        D, H = scene.silo.diameter, scene.silo.height
+        d_max = float(d.max())
+        nxy = max(1, int(D // d_max))        # cells at least one largest diameter wide
+        nz = max(1, int(H // d_max))
+        return cls(scene=scene, seed=seed, capacity=n, radius=radius, mass=mass, tube_radius=0.5 * D,
+                   base_z=0.0, kn_a=kn_a, kn_b=kn_b, kt_ratio=c.k_t_ratio,
+                   etat_ratio=c.tangential_damping_ratio, pairs=pairs,
+                   gravity=G if fx.gravity else 0.0, cell=(D / nxy, D / nxy, H / nz),
+                   dims=(nxy, nxy, nz), origin=(-0.5 * D, -0.5 * D, 0.0))
+
+    # ---- derived numbers used by guards, the protocol and tests ----
+    def k_n(self, d_pair: float) -> float:
+        return self.kn_a * d_pair + self.kn_b
+
+    def contact_time(self, m_eff: float, k_n: float, zeta: float) -> float:
+        w0 = math.sqrt(k_n / m_eff)
+        return math.pi / (w0 * math.sqrt(1 - zeta * zeta))
+
+    def stiffest(self) -> dict:
+        """The contact with the highest natural frequency: the smallest grain against the wall/base."""
+        i = int(np.argmin(self.mass))
+        m, r = float(self.mass[i]), float(self.radius[i])
+        k_wall = self.k_n(2 * r)
+        k_pair = self.k_n(2 * r)
+        m_pair = 0.5 * m
+        zeta = max(p.zeta for p in self.pairs.values())
+        return {"mass": m, "radius": r, "k_wall": k_wall, "k_pair": k_pair, "m_pair": m_pair,
+                "t_c_pair": self.contact_time(m_pair, k_pair, self.pairs["grain_grain"].zeta),
+                "t_c_wall": self.contact_time(m, k_wall, self.pairs["grain_wall"].zeta),
+                "omega_max": max(math.sqrt(k_pair / m_pair), math.sqrt(k_wall / m)), "zeta_max": zeta}

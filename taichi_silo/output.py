@@ -1,0 +1,142 @@
+"""Run outputs: the levels table (CSV), the JSON summary with the Janssen fit, and provenance.
+
+Contract: every file is written atomically (to a temporary file in the same folder, then renamed), so a
+crash never leaves half a CSV or JSON.  ``summary(...)`` builds the JSON document: status (complete or
+why not), the fit (M_sat with its standard error, lambda, mu_w*K, residual), the protocol, and provenance
+(the scene text as run, package versions, arch, precision, seed, git commit).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .janssen import fit_janssen
+from .protocol import LEVEL_COLUMNS
+
+
+def write_atomic(path: Path, text: str):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def levels_csv(levels: list) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(LEVEL_COLUMNS), lineterminator="\n")
+    w.writeheader()
+    for lv in levels:
+        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in lv.items()})
+    return buf.getvalue()
+
+
+def read_levels_csv(path) -> dict:
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    out = {}
+    for c in LEVEL_COLUMNS:
+        vals = [r[c] for r in rows]
+        out[c] = np.array([v == "True" for v in vals]) if c == "settled" else np.array(vals, dtype=float)
+    return out
+
+
+def git_commit() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=5)
+        if out.returncode != 0:
+            return ""
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def provenance(scene, runtime_info, seed: int, extra: dict | None = None) -> dict:
+    import taichi
+    from . import __version__
+    try:
+        import rerun
+        rr_version = rerun.__version__
+    except ImportError:  # pragma: no cover
+        rr_version = ""
+    prov = {"taichi_silo": __version__, "taichi": taichi.__version__ if hasattr(taichi, "__version__")
+            else ".".join(map(str, taichi._lib.core.get_version())) if hasattr(taichi, "_lib") else "",
+            "numpy": np.__version__, "rerun_sdk": rr_version, "python": sys.version.split()[0],
+            "platform": platform.platform(), "arch": runtime_info.arch, "arch_requested": runtime_info.requested,
+            "precision": runtime_info.precision, "cpu_threads": runtime_info.cpu_threads, "seed": seed,
+            "git_commit": git_commit(), "scene_path": scene.path, "scene_text": scene.text}
+    if extra:
+        prov.update(extra)
+    return prov
+
+
+def fit_summary(levels: list, scene) -> dict:
+    """The Janssen fit of M_a(M_t) with the derived lambda and mu_w*K; empty if fewer than two levels."""
+    m_t = np.array([lv["m_t_kg"] for lv in levels])
+    m_a = np.array([lv["m_a_kg"] for lv in levels])
+    if len(m_t) < 2:
+        return {}
+    fit = fit_janssen(m_t, m_a)
+    radius = 0.5 * scene.silo.diameter
+    last = levels[-1]
+    area = math.pi * radius ** 2
+    rho_b = last["m_t_kg"] / (area * last["fill_height_m"]) if last["fill_height_m"] > 0 else float("nan")
+    lam = fit.lambda_(rho_b, radius)
+    return {**fit.to_dict(), "bulk_density_kg_m3": rho_b, "packing_fraction": rho_b / scene.grain_material.density,
+            "lambda_m": lam, "lambda_over_d": lam / scene.d_mean, "mu_w_K": radius / (2 * lam),
+            "m_a_over_m_t_last": last["m_a_kg"] / last["m_t_kg"]}
+
+
+def summary(scene, result, prov: dict, timestep: dict) -> dict:
+    f = scene.fill
+    return {"scene": scene.name, "status": result.status, "complete": result.complete, "reason": result.reason,
+            "levels_measured": len(result.levels),
+            "levels_planned": int(math.ceil(scene.grain_count / f.batch_count)),
+            "grains": result.levels[-1]["grain_count"] if result.levels else 0,
+            "steps": result.steps, "sim_time_s": result.sim_time, "wall_time_s": result.wall_time,
+            "unsettled_levels": [lv["level"] for lv in result.levels if not lv["settled"]],
+            "fit": fit_summary(result.levels, scene),
+            "protocol": {"reading": "as_poured", "batch_count": f.batch_count, "pour_height_m": f.pour_height,
+                         "pour_speed_m_s": f.pour_speed, "settle_ratio": f.settle_ratio,
+                         "settle_min_time_s": f.settle_min_time, "settle_max_time_s": f.settle_max_time,
+                         "average_window_s": f.average_window, "dt_s": timestep["dt"]},
+            "timestep": timestep, "provenance": prov}
+
+
+def write_outputs(out_dir: Path, scene, result, prov: dict, timestep: dict) -> dict:
+    doc = summary(scene, result, prov, timestep)
+    write_atomic(out_dir / "levels.csv", levels_csv(result.levels))
+    write_atomic(out_dir / "summary.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
+    return doc
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(type(o))

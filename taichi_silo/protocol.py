@@ -1,0 +1,159 @@
+"""The fill protocol: pour in batches, settle, measure the apparent mass on the base.
+
+Contract: ``FillRun(scene, engine, model).run()`` pours ``fill.batch_count`` grains at a time from
+``fill.pour_height`` above the current surface, lets them settle until E_kin / E_pot < ``fill.settle_ratio``
+(tested every ``fill.check_every`` steps once ``settle_min_time`` plus the fall time has passed; a batch
+still moving at ``settle_max_time`` is flagged ``settled = False``), then averages the base force over
+``fill.average_window`` and records one fill level: M_t = sum of grain masses, M_a = base force / g.
+It returns a ``RunResult`` holding every level measured, even when the run stops early: a guard trips
+(``UnstableRun``), the user presses Ctrl-C or the process gets SIGTERM.  Observers (progress display, rerun
+recording) are called with read-only views; they never change the state.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .fill import batch_positions
+from .guards import UnstableRun, check_state
+from .model import G, Model
+
+LEVEL_COLUMNS = ("level", "grain_count", "m_t_kg", "m_a_kg", "m_a_std_kg", "wall_force_n", "fill_height_m",
+                 "settle_time_s", "sim_time_s", "steps", "settled", "e_ratio")
+
+
+@dataclass
+class RunResult:
+    levels: list = field(default_factory=list)
+    status: str = "complete"          # complete | interrupted | unstable
+    reason: str = ""
+    sim_time: float = 0.0
+    steps: int = 0
+    wall_time: float = 0.0
+    grains: int = 0
+
+    @property
+    def complete(self) -> bool:
+        return self.status == "complete"
+
+    def table(self) -> dict:
+        return {c: np.array([lv[c] for lv in self.levels]) for c in LEVEL_COLUMNS}
+
+
+class Interrupted(Exception):
+    """Raised from a signal handler to stop the run between kernel launches."""
+
+
+class FillRun:
+    def __init__(self, scene, engine, model: Model, seed: int = 0, observers=(), dt: float | None = None):
+        self.scene = scene
+        self.engine = engine
+        self.model = model
+        self.rng = np.random.default_rng(seed + 7919)
+        self.observers = list(observers)
+        self.dt = dt or scene.time.dt
+        self.n = 0
+        self.step_count = 0
+        self.sim_time = 0.0
+        self.result = RunResult()
+        self.energy_ref = None
+
+    # -- helpers
+    def _advance(self, steps: int):
+        self.engine.step(self.n, self.dt, steps)
+        self.step_count += steps
+        self.sim_time += steps * self.dt
+        for ob in self.observers:
+            ob.on_steps(self)
+
+    def _guard(self, diag):
+        check_state(self, diag)
+
+    def surface(self, diag=None) -> float:
+        if self.n == 0:
+            return self.model.base_z
+        diag = diag or self.engine.diagnostics(self.n)
+        return diag["z_top"]
+
+    def _pour(self):
+        f = self.scene.fill
+        count = min(f.batch_count, self.model.capacity - self.n)
+        d_max = float(self.model.radius.max() * 2)
+        z_low = self.surface() + f.pour_height + 0.5 * d_max
+        pos = batch_positions(self.rng, self.scene.silo.diameter, d_max, count, z_low)
+        vel = np.zeros_like(pos)
+        vel[:, 2] = -f.pour_speed
+        self.engine.insert(self.n, pos, vel)
+        self.n += count
+        self.engine.set_active_height(float(pos[:, 2].max()) + d_max)
+        d = self.engine.diagnostics(self.n)
+        self.energy_ref = d["e_kin"] + d["e_pot"]
+        # time to fall the pour gap plus the batch's own height, from rest or from pour_speed
+        drop = float(pos[:, 2].max() - z_low) + f.pour_height + d_max
+        v0 = f.pour_speed
+        g = max(self.model.gravity, 1e-9)
+        return (-v0 + math.sqrt(v0 * v0 + 2 * g * drop)) / g
+
+    def _settle(self, fall_time: float):
+        f = self.scene.fill
+        t0 = self.sim_time
+        t_min = f.settle_min_time + fall_time
+        while True:
+            self._advance(f.check_every)
+            diag = self.engine.diagnostics(self.n)
+            self._guard(diag)
+            self.engine.set_active_height(diag["z_top"] + 2 * float(self.model.radius.max()))
+            elapsed = self.sim_time - t0
+            ratio = diag["e_kin"] / diag["e_pot"] if diag["e_pot"] > 0 else math.inf
+            if elapsed >= t_min and ratio < f.settle_ratio:
+                return elapsed, True, ratio, diag
+            if elapsed >= f.settle_max_time:
+                return elapsed, False, ratio, diag
+
+    def _measure(self):
+        f = self.scene.fill
+        samples = max(1, int(round(f.average_window / self.dt / f.sample_every)))
+        base = np.empty(samples)
+        wall = np.empty(samples)
+        for k in range(samples):
+            self._advance(f.sample_every)
+            base[k], wall[k] = self.engine.wall_forces(self.n)
+        return base, wall
+
+    # -- the run
+    def run(self) -> RunResult:
+        t_wall = time.perf_counter()
+        res = self.result
+        res.grains = self.model.capacity
+        for ob in self.observers:
+            ob.on_start(self)
+        try:
+            while self.n < self.model.capacity:
+                fall = self._pour()
+                settle_time, settled, ratio, diag = self._settle(fall)
+                base, wall = self._measure()
+                g = self.model.gravity or G
+                level = {
+                    "level": len(res.levels) + 1, "grain_count": self.n,
+                    "m_t_kg": float(self.model.mass[:self.n].sum()),
+                    "m_a_kg": float(base.mean() / g), "m_a_std_kg": float(base.std() / g),
+                    "wall_force_n": float(wall.mean()), "fill_height_m": float(diag["z_top"] - self.model.base_z),
+                    "settle_time_s": settle_time, "sim_time_s": self.sim_time, "steps": self.step_count,
+                    "settled": bool(settled), "e_ratio": float(ratio)}
+                res.levels.append(level)
+                for ob in self.observers:
+                    ob.on_level(self, level)
+        except UnstableRun as err:
+            res.status, res.reason = "unstable", str(err)
+        except (KeyboardInterrupt, Interrupted) as err:
+            res.status = "interrupted"
+            res.reason = str(err) or "interrupted by the user (Ctrl-C)"
+        finally:
+            res.sim_time, res.steps = self.sim_time, self.step_count
+            res.wall_time = time.perf_counter() - t_wall
+            for ob in self.observers:
+                ob.on_end(self, res)
+        return res

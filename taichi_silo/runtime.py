@@ -1,0 +1,51 @@
+"""The one place that calls ``ti.init``.
+
+Contract: ``init(arch, precision)`` initialises Taichi once per call (a second call resets it, which is what
+the tests rely on) and returns a ``RuntimeInfo`` naming the arch that was actually obtained.  ``arch="gpu"``
+asks Taichi for any GPU backend (cuda, vulkan, metal); if none is found it falls back to the CPU and says so.
+Nothing else in the package imports-and-initialises Taichi.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+import taichi as ti
+
+ARCHES = ("cpu", "gpu")
+PRECISIONS = ("f32", "f64")
+
+
+@dataclass(frozen=True)
+class RuntimeInfo:
+    arch: str          # the arch Taichi runs on: x64, arm64, cuda, vulkan, metal
+    requested: str     # what the user asked for: cpu or gpu
+    precision: str     # f32 or f64
+    fell_back: bool    # asked for a GPU and got the CPU
+    cpu_threads: int
+
+
+def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: bool = True,
+         cpu_threads: int | None = None) -> RuntimeInfo:
+    """Initialise Taichi.  ``arch`` is ``cpu`` or ``gpu``, ``precision`` is ``f32`` or ``f64``."""
+    if arch not in ARCHES:
+        raise ValueError(f"arch {arch!r}: allowed {', '.join(ARCHES)}")
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r}: allowed {', '.join(PRECISIONS)}")
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug,
+                  log_level=ti.WARN if quiet else ti.INFO, offline_cache=True)
+    threads = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0")) or (os.cpu_count() or 1)
+    ti_arch = ti.cpu if arch == "cpu" else ti.gpu
+    if arch == "cpu":
+        kwargs["cpu_max_num_threads"] = threads
+    ti.init(arch=ti_arch, **kwargs)
+    got = ti.lang.impl.current_cfg().arch
+    got_name = str(got).split(".")[-1]
+    fell_back = arch == "gpu" and got in (ti.x64, ti.arm64)
+    if fell_back:
+        print("taichi_silo: --arch gpu: no GPU backend (cuda, vulkan, metal) was found; running on the CPU",
+              file=sys.stderr)
+    return RuntimeInfo(arch=got_name, requested=arch, precision=precision, fell_back=fell_back,
+                       cpu_threads=threads)
