@@ -58,6 +58,26 @@ def resolve_scene(name_or_path: str) -> Path:
                      f"{len(scenes)} scenes; a path to a .toml file also works)")
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be >= 1")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number > 0")
+    return v
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, as for every other user error
         raise UsageError(f"{self.prog}: {message}")
@@ -74,21 +94,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="seed of grain sizes and pour positions (default 0)")
     s.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME/)")
     s.add_argument("--no-record", action="store_true", help="do not write the rerun recording")
-    s.add_argument("--record-every", type=float, default=None, metavar="SECONDS",
-                   help="simulated seconds between recorded frames (default: the scene's "
-                        "[output] record_every, or about 200 frames per run: under ~200 MB for 50k grains)")
+    s.add_argument("--record-every", type=_positive_float, default=None, metavar="SECONDS",
+                   help="simulated seconds between recorded frames (default: the scene's [output] "
+                        "record_every, else about 200 frames per run, the interval doubling as needed so that "
+                        "the frames stay under ~200 MB; a full bean scene of 25k grains is about 65 MB; see "
+                        "docs/recording.md)")
     s.add_argument("--connect", nargs="?", const="", default=None, metavar="URL",
-                   help="also stream live to a running rerun viewer (default URL: rerun's own, "
-                        "rerun+http://127.0.0.1:9876/proxy)")
+                   help="also stream live to a running rerun viewer (start one with `rerun`); URL as "
+                        "rerun's own --connect takes it, default rerun+http://127.0.0.1:9876/proxy")
     s.add_argument("--quiet", action="store_true", help="no progress display")
-    s.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    s.add_argument("--threads", type=_positive_int, default=None, help="CPU threads (default: all cores)")
     sub.add_parser("list", help="list the scenes, one line each")
     c = sub.add_parser("check", help="print a scene's time-step limits and contact resolution, without running")
     c.add_argument("scene")
     sub.add_parser("keys", help="print every scene key with its unit and default (the docs/scenes.md table)")
-    i = sub.add_parser("inspect", help="read a recording (.rrd) back without a viewer and print its results")
-    i.add_argument("file", type=Path)
-    i.add_argument("--csv", type=Path, default=None, help="write the M_a(M_t) table to this CSV file")
+    i = sub.add_parser("inspect", help="read a recording (.rrd) back without a viewer or server: print its "
+                       "scene, provenance, M_a(M_t) table and Janssen fit (a run cut short too)")
+    i.add_argument("file", type=Path, help="a .rrd written by `scene` (out/NAME/NAME.rrd)")
+    i.add_argument("--csv", type=Path, default=None, metavar="PATH",
+                   help="also write the M_a(M_t) table to PATH, in the levels.csv format")
     return p
 
 
@@ -150,32 +174,38 @@ def cmd_scene(args) -> int:
         raise UsageError(str(err)) from None
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    info = runtime.init(args.arch, args.precision, cpu_threads=args.threads)
-    from .engine import Engine
     from .guards import timestep_report
     from .output import provenance, write_outputs
-    from .progress import Progress
-    from .protocol import FillRun, Interrupted
-    prov = provenance(scene, info, args.seed)
-    observers = [Progress(enabled=not args.quiet)]
-    rrd = None
-    if not args.no_record and (scene.output.record or args.connect is not None):
-        from .record import Recorder, default_record_every
-        every = args.record_every or scene.output.record_every or default_record_every(scene)
-        rrd = out / f"{scene.name}.rrd"
-        observers.append(Recorder(rrd if scene.output.record and not args.no_record else None, scene, model,
-                                  every, connect=args.connect, provenance=prov))
-    engine = Engine(model)
-    run = FillRun(scene, engine, model, seed=args.seed, observers=observers)
+    from .protocol import FillRun, Interrupted, RunResult
 
     def _term(signum, frame):
         raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
-    old = signal.signal(signal.SIGTERM, _term)
+    old = signal.signal(signal.SIGTERM, _term)    # from here on, SIGTERM and Ctrl-C keep what was measured
+    prov = provenance(scene, None, args.seed)
+    rrd = None
     try:
+        info = runtime.init(args.arch, args.precision, cpu_threads=args.threads)
+        from .engine import Engine
+        from .progress import Progress
+        prov = provenance(scene, info, args.seed)
+        observers = [Progress(enabled=not args.quiet)]
+        if not args.no_record and scene.output.record:
+            rrd = out / f"{scene.name}.rrd"
+        if rrd is not None or args.connect is not None:
+            from .record import Recorder, default_record_every
+            every = args.record_every or scene.output.record_every or default_record_every(scene)
+            observers.append(Recorder(rrd, scene, model, every, connect=args.connect, provenance=prov))
+        engine = Engine(model)
+        run = FillRun(scene, engine, model, seed=args.seed, observers=observers)
         print(f"taichi_silo: {scene.name}: {model.capacity} grains in {scene.fill.batch_count}-grain batches, "
               f"dt {scene.time.dt:g} s, {info.arch} {info.precision}, seed {args.seed} -> {out}/",
               file=sys.stderr)
+        # ti.init and rerun's recording stream install C-level SIGTERM handlers: take SIGTERM back
+        signal.signal(signal.SIGTERM, _term)
         result = run.run()
+    except (Interrupted, KeyboardInterrupt) as err:   # during Taichi start-up or compilation
+        result = RunResult(status="interrupted",
+                           reason=f"{err or 'interrupted by the user (Ctrl-C)'} before the first step")
     finally:
         signal.signal(signal.SIGTERM, old)
     doc = write_outputs(out, scene, result, prov, timestep_report(model, scene.time.dt))

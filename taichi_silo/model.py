@@ -23,6 +23,12 @@ PAIRS = ("grain_grain", "grain_wall", "grain_base")
 SLOTS = 16  # tangential-history slots per grain (12 touching equal spheres at most, plus margin)
 
 
+def history_slots(size_ratio: float) -> int:
+    """Slots for a size ratio d_max / d_min: a large grain's surface holds about ((1 + ratio) / 2)^2 times
+    as many small neighbours as an equal grain's."""
+    return int(math.ceil(SLOTS * ((1.0 + size_ratio) / 2.0) ** 2))
+
+
 def zeta_from_restitution(e: float) -> float:
     """Damping ratio of the linear spring-dashpot for restitution e (exact for a contact that may pull)."""
     if e >= 1.0:
@@ -113,25 +119,9 @@ class Model:
                    base_z=0.0, kn_a=kn_a, kn_b=kn_b, kt_ratio=c.k_t_ratio,
                    etat_ratio=c.tangential_damping_ratio, pairs=pairs,
                    gravity=G if fx.gravity else 0.0, cell=(D / nxy, D / nxy, H / nz),
-                   dims=(nxy, nxy, nz), origin=(-0.5 * D, -0.5 * D, 0.0))
+                   dims=(nxy, nxy, nz), origin=(-0.5 * D, -0.5 * D, 0.0),
+                   slots=history_slots(d_max / float(d.min())))
 
-    # ---- derived numbers used by guards, the protocol and tests ----
-    def k_n(self, d_pair: float) -> float:
+    def k_n(self, d_pair):
+        """Normal stiffness of a contact whose pair diameter (r_i + r_j, or 2 r for a wall) is d_pair."""
         return self.kn_a * d_pair + self.kn_b
-
-    def contact_time(self, m_eff: float, k_n: float, zeta: float) -> float:
-        w0 = math.sqrt(k_n / m_eff)
-        return math.pi / (w0 * math.sqrt(1 - zeta * zeta))
-
-    def stiffest(self) -> dict:
-        """The contact with the highest natural frequency: the smallest grain against the wall/base."""
-        i = int(np.argmin(self.mass))
-        m, r = float(self.mass[i]), float(self.radius[i])
-        k_wall = self.k_n(2 * r)
-        k_pair = self.k_n(2 * r)
-        m_pair = 0.5 * m
-        zeta = max(p.zeta for p in self.pairs.values())
-        return {"mass": m, "radius": r, "k_wall": k_wall, "k_pair": k_pair, "m_pair": m_pair,
-                "t_c_pair": self.contact_time(m_pair, k_pair, self.pairs["grain_grain"].zeta),
-                "t_c_wall": self.contact_time(m, k_wall, self.pairs["grain_wall"].zeta),
-                "omega_max": max(math.sqrt(k_pair / m_pair), math.sqrt(k_wall / m)), "zeta_max": zeta}

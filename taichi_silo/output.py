@@ -33,6 +33,9 @@ def write_atomic(path: Path, text: str):
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)       # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -83,12 +86,14 @@ def provenance(scene, runtime_info, seed: int, extra: dict | None = None) -> dic
         rr_version = rerun.__version__
     except ImportError:  # pragma: no cover
         rr_version = ""
-    prov = {"taichi_silo": __version__, "taichi": taichi.__version__ if hasattr(taichi, "__version__")
-            else ".".join(map(str, taichi._lib.core.get_version())) if hasattr(taichi, "_lib") else "",
+    tv = getattr(taichi, "__version__", "")
+    prov = {"taichi_silo": __version__, "taichi": ".".join(map(str, tv)) if isinstance(tv, tuple) else str(tv),
             "numpy": np.__version__, "rerun_sdk": rr_version, "python": sys.version.split()[0],
-            "platform": platform.platform(), "arch": runtime_info.arch, "arch_requested": runtime_info.requested,
-            "precision": runtime_info.precision, "cpu_threads": runtime_info.cpu_threads, "seed": seed,
+            "platform": platform.platform(), "seed": seed,
             "git_commit": git_commit(), "scene_path": scene.path, "scene_text": scene.text}
+    if runtime_info is not None:
+        prov.update(arch=runtime_info.arch, arch_requested=runtime_info.requested,
+                    precision=runtime_info.precision, cpu_threads=runtime_info.cpu_threads)
     if extra:
         prov.update(extra)
     return prov

@@ -43,8 +43,11 @@ class RunResult:
         return {c: np.array([lv[c] for lv in self.levels]) for c in LEVEL_COLUMNS}
 
 
-class Interrupted(Exception):
-    """Raised from a signal handler to stop the run between kernel launches."""
+class Interrupted(BaseException):
+    """Raised from a signal handler to stop the run between kernel launches.
+
+    A BaseException, like KeyboardInterrupt, so that no ``except Exception`` (an observer that keeps the run
+    going when its own logging fails) can swallow it."""
 
 
 class FillRun:
@@ -118,9 +121,14 @@ class FillRun:
         samples = max(1, int(round(f.average_window / self.dt / f.sample_every)))
         base = np.empty(samples)
         wall = np.empty(samples)
+        since_check = 0
         for k in range(samples):
             self._advance(f.sample_every)
             base[k], wall[k] = self.engine.wall_forces(self.n)
+            since_check += f.sample_every
+            if since_check >= f.check_every or k == samples - 1:
+                self._guard(self.engine.diagnostics(self.n))   # a level is kept only from a sound state
+                since_check = 0
         return base, wall
 
     # -- the run

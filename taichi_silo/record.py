@@ -1,25 +1,53 @@
 """The rerun recording of a run: grain positions, silo geometry, base-plate force and the M_a(M_t) curve.
 
-Contract: ``Recorder(path, scene, model, every_s, connect=None)`` is a FillRun observer.  It logs the silo
-(tube and base) once as static entities, the scene text as a static text document, grain radii and colours
-whenever the grain count changes, positions every ``every_s`` of simulated time, scalars (base force, wall
-force, kinetic energy, grain count) at the same frames, and each fill level on its own timeline
-``fill_mass_g`` so that the viewer plots M_a against M_t.  ``on_end`` flushes and closes the file, whatever
-stopped the run, so an interrupted run's recording opens.  rerun is imported lazily: nothing here runs unless
-a recording is asked for.
+Contract: ``Recorder(path, scene, model, every_s, connect=None, provenance=None, colour="speed")`` is a
+FillRun observer (on_start / on_steps / on_level / on_end) writing one rerun 0.41 recording to ``path`` (a
+.rrd file) and/or streaming it live to a viewer (``connect``: a gRPC URL, or "" for rerun's default
+rerun+http://127.0.0.1:9876/proxy).  What it logs (docs/recording.md lists every entity):
+
+- static, once: the silo (``silo/tube`` Cylinders3D, ``silo/base`` Boxes3D, z up), the grain radii of the
+  whole capacity (``silo/grains``; per-frame positions pick the first n), the grain colour when colouring by
+  material, the scene text (``scene``) and provenance (``provenance``) as text documents, and both again as
+  recording properties (``scene``, ``provenance``); ``status`` says "running" until on_end replaces it.
+- timelines ``sim_time`` (duration) and ``step`` (sequence) on every row: positions of the n grains in the
+  tube every ``every_s`` of simulated time (float32; with colour="speed" also per-grain colours), and the
+  scalars ``forces/base``, ``forces/wall`` (N), ``energy/kinetic`` (J), ``grains/count`` ten times as often.
+- per fill level, also on the ``fill_mass_mg`` timeline (M_t in milligrams, so the time-series view plots
+  against M_t): ``janssen/M_a`` and ``janssen/M_t`` (g; M_t is the hydrostatic line), ``janssen/fit`` and
+  ``janssen/M_sat`` (the fit of the levels so far) and ``levels/table`` (the full row, float64 AnyValues,
+  exactly the levels.csv row).  on_end adds ``janssen/fit_curve`` (the final fit, densely sampled).
+
+With the default interval (``every_s == default_record_every(scene)``) frames are thinned (the interval
+doubles at 50 %, 75 %, ... of RECORD_BUDGET_BYTES of frame data, and no frame but the last one is logged
+past it) so that a long run stays under about 200 MB; an interval the user asked for is kept exactly.
+
+Logging never stops the simulation: a failing handler prints one warning and turns the recorder off.  The
+file and the live viewer get separate streams (same recording id): a viewer that is absent or goes away
+drops the live stream with one warning and never costs the file (rerun itself waits about 5 s at the start
+and at the end for a viewer that is not listening).  ``on_end`` logs a last frame, the final fit curve and
+the status (each even if another fails), then flushes and closes the file with its footer, whatever stopped
+the run.  rerun is imported lazily: nothing here runs unless a recording is asked for.
 """
 from __future__ import annotations
 
 import json
 import math
+import sys
+import uuid
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from .janssen import fit_janssen, janssen_mass
 
-GRAIN_COLOUR = (205, 170, 90)
 FRAMES_TARGET = 200
+RECORD_BUDGET_BYTES = 200e6
+SCALARS_PER_FRAME = 10
+FILL_TIMELINE = "fill_mass_mg"
+PALETTE = [(205, 170, 90), (120, 180, 90), (200, 110, 80), (110, 140, 210), (170, 120, 190)]
+# viridis at 0, 1/4, 1/2, 3/4, 1: colour by speed, slow = dark blue, fast = yellow
+SPEED_MAP = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], float)
 
 
 def default_record_every(scene) -> float:
@@ -35,104 +63,273 @@ def estimate_sim_time(scene) -> float:
     return levels * (f.settle_min_time + 2 * fall + f.average_window)
 
 
+def material_colour(name: str) -> tuple:
+    return PALETTE[zlib.crc32(name.encode()) % len(PALETTE)]
+
+
+def speed_colours(speed: np.ndarray, v_ref: float) -> np.ndarray:
+    """RGB uint8 per grain: sqrt(speed / v_ref) through viridis, so creeping grains are visible too."""
+    t = np.sqrt(np.clip(speed / v_ref, 0.0, 1.0)) * (len(SPEED_MAP) - 1)
+    k = np.minimum(t.astype(np.int64), len(SPEED_MAP) - 2)
+    w = (t - k)[:, None]
+    return (SPEED_MAP[k] * (1 - w) + SPEED_MAP[k + 1] * w).astype(np.uint8)
+
+
 class Recorder:
     def __init__(self, path: Path | None, scene, model, every_s: float, connect: str | None = None,
-                 provenance: dict | None = None):
+                 provenance: dict | None = None, colour: str = "speed"):
         import rerun as rr
         import rerun.blueprint as rrb
+        if colour not in ("speed", "material"):
+            raise ValueError(f"colour {colour!r}: speed or material")
         self.rr = rr
-        self.scene = scene
-        self.model = model
-        self.every_s = every_s
+        self.scene, self.model = scene, model
+        self.every_s = float(every_s)
+        self.colour = colour
+        self.budget = RECORD_BUDGET_BYTES if math.isclose(self.every_s, default_record_every(scene)) else None
         self.path = Path(path) if path else None
-        self.rec = rr.RecordingStream("taichi_silo", recording_id=None, send_properties=True)
+        self.provenance = {k: v for k, v in (provenance or {}).items() if k != "scene_text"}
+        g = model.gravity or 9.81
+        f = scene.fill
+        self.v_ref = math.sqrt(f.pour_speed ** 2 + 2 * g * (f.pour_height + scene.d_max))
+        if not self.path and connect is None:
+            raise ValueError("Recorder needs a path or a viewer to connect to")
+        live_sink = None
+        if connect is not None:
+            try:
+                live_sink = rr.GrpcSink(connect) if connect else rr.GrpcSink()
+            except RuntimeError as err:  # a malformed URL: a user error, one line, exit 2
+                from .cli import UsageError
+                raise UsageError(f"--connect {connect}: {err} (e.g. rerun+http://127.0.0.1:9876/proxy)") from None
+        rid = uuid.uuid4().hex
         bp = self.blueprint(rrb)
+        file_rec = live_rec = None
         if self.path:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(str(self.path), default_blueprint=bp)
-        if connect is not None:
-            self.rec.connect_grpc(connect or None, default_blueprint=bp)
+            file_rec = rr.RecordingStream("taichi_silo", recording_id=rid)
+            file_rec.set_sinks(rr.FileSink(str(self.path)), default_blueprint=bp)
+        if live_sink is not None:  # its own stream: a viewer that is absent or goes away never costs the file
+            live_rec = rr.RecordingStream("taichi_silo", recording_id=rid)
+            live_rec.set_sinks(live_sink, default_blueprint=bp)
+        self.rec = _Fanout(file_rec, live_rec, connect or "rerun+http://127.0.0.1:9876/proxy")
         self.next_frame = 0.0
-        self.logged_count = -1
-        self.provenance = provenance or {}
+        self.next_scalar = 0.0
+        self.frames = 0
+        self.bytes = 0
+        self.thinned = 0
+        self.last_frame_step = -1
+        self.enabled = True
         self.closed = False
 
     @staticmethod
     def blueprint(rrb):
-        return rrb.Blueprint(rrb.Horizontal(
-            rrb.Spatial3DView(origin="/silo", name="column"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/forces", name="base and wall force (N)"),
-                rrb.TimeSeriesView(origin="/janssen", name="M_a against M_t (g)",
-                                   time_ranges=None),
-                rrb.TextDocumentView(origin="/scene", name="scene"),
-            ), column_shares=[3, 2]))
+        """The 3-D column beside the base force (against sim_time) and M_a against M_t (fill_mass_mg)."""
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial3DView(origin="/silo", name="column"),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="/forces", name="base and wall force (N)"),
+                    rrb.TimeSeriesView(origin="/janssen", name="M_a against M_t (g): select timeline "
+                                       f"{FILL_TIMELINE}"),
+                    rrb.Tabs(rrb.TimeSeriesView(origin="/energy", name="kinetic energy (J)"),
+                             rrb.TimeSeriesView(origin="/grains", name="grains"),
+                             rrb.TextDocumentView(origin="/scene", name="scene"),
+                             rrb.TextDocumentView(origin="/provenance", name="provenance"),
+                             rrb.TextDocumentView(origin="/status", name="status")),
+                    row_shares=[2, 2, 1]),
+                column_shares=[3, 2]),
+            rrb.TimePanel(timeline="sim_time"),
+            collapse_panels=False)
 
-    def _time(self, run):
-        self.rec.set_time("sim_time", duration=run.sim_time)
-        self.rec.set_time("step", sequence=run.step_count)
+    # -- guarded handlers: a recording problem never stops the simulation
+    def _guard(self, fn, *args):
+        if not self.enabled:
+            return
+        try:
+            fn(*args)
+        except Exception as err:  # noqa: BLE001 - any logging failure turns the recorder off
+            self.enabled = False
+            print(f"warning: recording stopped ({type(err).__name__}: {err}); the run goes on",
+                  file=sys.stderr)
 
     def on_start(self, run):
-        rr, rec = self.rr, self.rec
-        s = self.scene
-        r, h = 0.5 * s.silo.diameter, s.silo.height
-        rec.log("silo/tube", rr.Cylinders3D(lengths=[h], radii=[r], centers=[[0, 0, 0.5 * h]],
-                                            colors=[(120, 160, 220, 60)], fill_mode="MajorWireframe"),
-                static=True)
-        rec.log("silo/base", rr.Boxes3D(centers=[[0, 0, -0.001]], half_sizes=[[r * 1.2, r * 1.2, 0.001]],
-                                        colors=[(90, 90, 90)]), static=True)
-        rec.log("scene", rr.TextDocument(s.text, media_type="text/plain"), static=True)
-        rec.log("provenance", rr.TextDocument(json.dumps(
-            {k: v for k, v in self.provenance.items() if k != "scene_text"}, indent=1),
-            media_type="text/plain"), static=True)
+        self._guard(self._start, run)
 
     def on_steps(self, run):
-        if run.sim_time + 1e-12 >= self.next_frame:
-            self.frame(run)
-            self.next_frame = run.sim_time + self.every_s
-
-    def frame(self, run):
-        rr, rec = self.rr, self.rec
-        n = run.n
-        self._time(run)
-        x = run.engine.positions(n).astype(np.float32)
-        if n != self.logged_count:
-            rec.log("silo/grains", rr.Points3D(x, radii=self.model.radius[:n].astype(np.float32),
-                                               colors=[GRAIN_COLOUR]))
-            self.logged_count = n
-        else:
-            rec.log("silo/grains", rr.Points3D.from_fields(positions=x))
-        base, wall = run.engine.wall_forces(n)
-        d = run.engine.diagnostics(n)
-        rec.log("forces/base", rr.Scalars(base))
-        rec.log("forces/wall", rr.Scalars(wall))
-        rec.log("energy/kinetic", rr.Scalars(d["e_kin"]))
-        rec.log("grains/count", rr.Scalars(float(n)))
+        self._guard(self._steps, run)
 
     def on_level(self, run, level):
-        rr, rec = self.rr, self.rec
-        rec.set_time("fill_mass_g", sequence=int(round(level["m_t_kg"] * 1e3)))
-        self._time(run)
-        rec.log("janssen/M_a", rr.Scalars(level["m_a_kg"] * 1e3))
-        rec.log("janssen/M_t", rr.Scalars(level["m_t_kg"] * 1e3))
-        levels = run.result.levels
-        if len(levels) >= 2:
-            fit = fit_janssen([lv["m_t_kg"] for lv in levels], [lv["m_a_kg"] for lv in levels])
-            rec.log("janssen/fit", rr.Scalars(float(janssen_mass(level["m_t_kg"], fit.m_sat)) * 1e3))
-            rec.log("janssen/M_sat", rr.Scalars(fit.m_sat * 1e3))
-        rec.log("levels/table", rr.AnyValues(**{k: [v] for k, v in level.items()}))
+        self._guard(self._level, run, level)
 
     def on_end(self, run, result):
         if self.closed:
             return
+        self._guard(self._end, run, result)
+        self.rec.close()
+        self.closed = True
+
+    # -- what is logged
+    def _time(self, run):
+        self.rec.set_time("sim_time", duration=run.sim_time)
+        self.rec.set_time("step", sequence=run.step_count)
+
+    def _start(self, run):
+        rr, rec, s, m = self.rr, self.rec, self.scene, self.model
+        prov = json.dumps(self.provenance, indent=1, default=str)
+        rec.send_recording_name(s.name)
+        rec.log("scene", rr.TextDocument(s.text, media_type="text/plain"), static=True)
+        rec.log("provenance", rr.TextDocument(prov, media_type="text/plain"), static=True)
+        rec.log("status", rr.TextDocument("running (a recording that ends here was cut short)"), static=True)
+        rec.send_property("scene", rr.AnyValues(name=s.name, path=str(s.path), text=s.text))
+        if self.provenance:
+            rec.send_property("provenance", rr.AnyValues(**{k: str(v) for k, v in self.provenance.items()}))
+        rec.flush(timeout_sec=10.0)  # the scene leads the file: a recording cut short still names its run
+        r, h, zb = m.tube_radius, s.silo.height, m.base_z
+        rec.log("silo", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("silo/tube", rr.Cylinders3D(lengths=[h], radii=[r], centers=[[0, 0, zb + 0.5 * h]],
+                                            colors=[(120, 160, 220, 60)], fill_mode="MajorWireframe"),
+                static=True)
+        t = max(0.05 * r, 1e-4)
+        rec.log("silo/base", rr.Boxes3D(centers=[[0, 0, zb - 0.5 * t]], half_sizes=[[1.2 * r, 1.2 * r, 0.5 * t]],
+                                        colors=[(90, 90, 90)], fill_mode="Solid"), static=True)
+        radii = m.radius.astype(np.float32)
+        rec.log("silo/grains", rr.Points3D.from_fields(radii=radii) if self.colour == "speed" else
+                rr.Points3D.from_fields(radii=radii, colors=[material_colour(s.grains.material)]), static=True)
+        for path, name, col in (("forces/base", "base plate", (220, 90, 60)),
+                                ("forces/wall", "side wall", (90, 140, 220)),
+                                ("energy/kinetic", "kinetic energy", (200, 180, 60)),
+                                ("grains/count", "grains in the tube", (150, 150, 150)),
+                                ("janssen/fit", "Janssen fit so far", (60, 170, 90)),
+                                ("janssen/fit_curve", "Janssen fit, final", (40, 120, 60)),
+                                ("janssen/M_t", "hydrostatic M_a = M_t", (150, 150, 150)),
+                                ("janssen/M_sat", "M_sat so far", (170, 120, 190))):
+            rec.log(path, rr.SeriesLines(names=name, colors=[col]), static=True)
+        rec.log("janssen/M_a", rr.SeriesPoints(names="M_a measured", colors=[(220, 90, 60)],
+                                               markers="circle", marker_sizes=4.0), static=True)
+        rec.flush(timeout_sec=10.0)
+
+    def _steps(self, run):
+        eps = 0.5 * run.dt
+        full = self.budget is not None and self.bytes + self._frame_bytes(run.n) > self.budget
+        if run.n > 0 and run.sim_time + eps >= self.next_frame and not full:
+            self._frame(run)
+            self.next_frame = run.sim_time + self.every_s
+        elif run.n > 0 and run.sim_time + eps >= self.next_scalar:
+            self._time(run)
+            self._scalars(run)
+
+    def _scalars(self, run):
+        rr, rec, n = self.rr, self.rec, run.n
+        base, wall = run.engine.wall_forces(n)
+        d = run.engine.diagnostics(n)
+        rec.log("forces/base", rr.Scalars(base))
+        rec.log("forces/wall", rr.Scalars(wall))
+        rec.log("energy/kinetic", rr.Scalars(float(d["e_kin"])))
+        rec.log("grains/count", rr.Scalars(float(n)))
+        self.next_scalar = run.sim_time + self.every_s / SCALARS_PER_FRAME
+
+    def _frame_bytes(self, n: int) -> int:
+        return (16 if self.colour == "speed" else 12) * n
+
+    def _frame(self, run):
+        rr, rec, n = self.rr, self.rec, run.n
+        self._time(run)
+        x = np.ascontiguousarray(run.engine.positions(n), dtype=np.float32)
+        if self.colour == "speed":
+            speed = np.linalg.norm(run.engine.velocities(n), axis=1)
+            rec.log("silo/grains", rr.Points3D.from_fields(positions=x, colors=speed_colours(speed, self.v_ref)))
+        else:
+            rec.log("silo/grains", rr.Points3D.from_fields(positions=x))
+        self.bytes += self._frame_bytes(n)
+        self.frames += 1
+        self.last_frame_step = run.step_count
+        self._scalars(run)
+        if self.budget and self.bytes > self.budget * (1 - 0.5 ** (self.thinned + 1)):
+            self.thinned += 1
+            self.every_s *= 2
+            rec.log("status/log", rr.TextLog(f"{self.bytes / 1e6:.0f} MB of frames: the frame interval doubles "
+                                             f"to {self.every_s:.3g} s", level="INFO"))
+
+    def _level(self, run, level):
+        rr, rec = self.rr, self.rec
+        m_t = level["m_t_kg"]
+        rec.set_time(FILL_TIMELINE, sequence=int(round(m_t * 1e6)))
+        self._time(run)
         try:
-            self.frame(run)
-            self.rec.log("status", rr_text(self.rr, f"{result.status}: {result.reason}"), static=True)
+            rec.log("janssen/M_a", rr.Scalars(level["m_a_kg"] * 1e3))
+            rec.log("janssen/M_t", rr.Scalars(m_t * 1e3))
+            levels = run.result.levels
+            if len(levels) >= 2:
+                fit = fit_janssen([lv["m_t_kg"] for lv in levels], [lv["m_a_kg"] for lv in levels])
+                rec.log("janssen/fit", rr.Scalars(float(janssen_mass(m_t, fit.m_sat)) * 1e3))
+                rec.log("janssen/M_sat", rr.Scalars(fit.m_sat * 1e3))
+            rec.log("levels/table", rr.AnyValues(**{k: [v] for k, v in level.items()}))
         finally:
-            self.rec.flush()
-            self.rec.disconnect()
-            self.closed = True
+            rec.disable_timeline(FILL_TIMELINE)  # frames and scalars stay off the fill timeline
+
+    def _end(self, run, result):
+        rr, rec = self.rr, self.rec
+        notes = []
+        if run.n > 0 and run.step_count != self.last_frame_step:
+            try:
+                self._frame(run)
+            except Exception as err:  # noqa: BLE001 - the engine may be gone; the status still goes in
+                notes.append(f"no last frame ({type(err).__name__}: {err})")
+        levels = result.levels
+        if len(levels) >= 2:
+            m_t = np.array([lv["m_t_kg"] for lv in levels])
+            fit = fit_janssen(m_t, [lv["m_a_kg"] for lv in levels])
+            grid = np.unique(np.round(np.linspace(0.0, m_t.max(), 64) * 1e6).astype(np.int64))
+            rec.send_columns("janssen/fit_curve",
+                             indexes=[rr.TimeColumn(FILL_TIMELINE, sequence=grid)],
+                             columns=rr.Scalars.columns(scalars=janssen_mass(grid * 1e-6, fit.m_sat) * 1e3))
+        reason = result.reason
+        if reason.startswith(result.status + ":"):
+            reason = reason[len(result.status) + 1:].strip()
+        text = f"{result.status}: {reason}" if reason else result.status
+        text += (f"\n{len(levels)} levels, {run.n} grains, {run.step_count} steps, {run.sim_time:.4g} s "
+                 f"simulated, {self.frames} frames" + "".join(f"\n{n}" for n in notes))
+        rec.log("status", rr.TextDocument(text, media_type="text/plain"), static=True)
+        rec.send_property("result", rr.AnyValues(status=result.status, reason=result.reason,
+                                                 levels=len(levels), steps=run.step_count,
+                                                 sim_time_s=run.sim_time, frames=self.frames))
+        for n in notes:
+            print(f"warning: recording: {n}", file=sys.stderr)
 
 
-def rr_text(rr, text: str):
-    return rr.TextDocument(text, media_type="text/plain")
+class _Fanout:
+    """Sends every call to the file stream and to the live stream.  A file error propagates (the Recorder's
+    guard turns recording off); a live-stream error prints one warning and drops the live stream only."""
+
+    def __init__(self, file_rec, live_rec, url: str):
+        self.file, self.live, self.url = file_rec, live_rec, url
+
+    def __getattr__(self, name):
+        def call(*args, **kwargs):
+            if self.file is not None:
+                getattr(self.file, name)(*args, **kwargs)
+            if self.live is not None and name != "flush":  # flushing a viewer that is not there blocks
+                try:
+                    getattr(self.live, name)(*args, **kwargs)
+                except Exception as err:  # noqa: BLE001
+                    self._drop(err)
+        return call
+
+    def _drop(self, err):
+        print(f"warning: live stream to {self.url} stopped ({str(err).splitlines()[0]}); "
+              + ("the file is still written" if self.file is not None else "nothing is recorded"),
+              file=sys.stderr)
+        self.live = None
+
+    def close(self):
+        for name in ("file", "live"):
+            rec = getattr(self, name)
+            what = "recording" if name == "file" else "live stream"
+            for step in ("flush", "disconnect"):  # disconnect even if the flush failed: it writes the footer
+                if rec is None:
+                    break
+                try:
+                    rec.flush(timeout_sec=30.0 if name == "file" else 2.0) if step == "flush" else rec.disconnect()
+                except Exception as err:  # noqa: BLE001
+                    print(f"warning: closing the {what} failed at {step} ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0]})", file=sys.stderr)

@@ -290,7 +290,7 @@ def parse_scene(text: str, file: str = "<scene>") -> Scene:
     parts = {}
     for name, cls in TABLES.items():
         sub = data.get(name, {})
-        if name == "scene" and "name" not in sub:
+        if name == "scene" and isinstance(sub, dict) and "name" not in sub:
             sub = dict(sub, name=Path(file).stem)
         try:
             parts[name] = _build(cls, sub, file, name)
@@ -299,7 +299,7 @@ def parse_scene(text: str, file: str = "<scene>") -> Scene:
     mats = data.get("materials", {})
     if not isinstance(mats, dict) or not mats:
         raise SceneError(f"{file}: [materials]: missing; define at least one [materials.NAME] table")
-    parts["materials"] = {m: _build(Material, v, file, f"materials.{m}") for m, v in mats.items()}
+    parts["materials"] = {m: _build(Material, v, file, f"materials.{_name(m)}") for m, v in mats.items()}
     pairs = data.get("pairs", {})
     if not isinstance(pairs, dict):
         raise SceneError(f"{file}: [pairs] = {_fmt(pairs)}: must be a table")
@@ -334,11 +334,24 @@ def _check_pair(file: str, name: str, pair: Pair):
             raise SceneError(f"{file}: [pairs.{name}] {f.name} = {v}: must be >= 0")
 
 
+MAX_GRID_CELLS = 20_000_000   # (D/d_max)^2 (H/d_max): beyond this the neighbour grid alone needs gigabytes
+
+
+def _name(name: str) -> str:
+    """A user-given name as it can appear in a one-line message."""
+    return name if name.isprintable() and name else repr(name)
+
+
 def _check_scene(s: Scene, file: str):
+    name = s.scene.name
+    if not name or not name.isprintable() or any(c in name for c in "/\\") or name in (".", ".."):
+        raise SceneError(f"{file}: [scene] name = {name!r}: must be a non-empty plain file name (it names the "
+                         f"output folder out/NAME/): no '/', '\\', '.' or '..'")
     for role, mat in (("[grains] material", s.grains.material), ("[silo] wall_material", s.silo.wall_material),
                       ("[silo] base_material", s.silo.base_material)):
-        if mat and mat not in s.materials:
-            raise SceneError(f"{file}: {role} = {mat!r}: no such material; defined: {', '.join(s.materials)}")
+        if (mat or role != "[silo] base_material") and mat not in s.materials:
+            raise SceneError(f"{file}: {role} = {mat!r}: no such material; defined: "
+                             f"{', '.join(_name(m) for m in s.materials)}")
     g = s.grains
     mono = g.diameter > 0
     dist = g.diameter_min > 0 or g.diameter_max > 0
@@ -355,6 +368,36 @@ def _check_scene(s: Scene, file: str):
                          f"([silo] diameter = {s.silo.diameter})")
     if s.contact.stiffness_rule == "given" and s.contact.k_n <= 0:
         raise SceneError(f"{file}: [contact] k_n = {s.contact.k_n}: must be > 0 when stiffness_rule = 'given'")
+    if s.contact.stiffness_rule != "given" and s.contact.k_n != 0:
+        raise SceneError(f"{file}: [contact] k_n = {s.contact.k_n}: used only when stiffness_rule = 'given' "
+                         f"(here {s.contact.stiffness_rule!r}, which derives k_n from youngs_modulus); remove it "
+                         f"or set stiffness_rule = 'given'")
+    f = s.fill
+    if f.settle_max_time < f.settle_min_time:
+        raise SceneError(f"{file}: [fill] settle_max_time = {f.settle_max_time}: must be >= settle_min_time = "
+                         f"{f.settle_min_time} (every batch would be cut off before the settling test)")
+    # sizes whose grid, grain mass or count cannot be represented: one line, not an overflow deep inside
+    D, H, d = s.silo.diameter, s.silo.height, s.d_max
+    cells = (D / d) * (D / d) * (H / d)
+    if not cells <= MAX_GRID_CELLS:
+        raise SceneError(f"{file}: [grains] diameter = {d}: the tube is {D / d:.3g} grain diameters wide and "
+                         f"{H / d:.3g} tall, a neighbour grid of {cells:.3g} cells (at most {MAX_GRID_CELLS:.0e}); "
+                         f"use larger grains or a smaller tube")
+    try:
+        mass = s.mean_grain_mass()
+        m_min = s.grain_material.density * math.pi / 6 * s.d_min ** 3
+        count = s.grain_count
+        k_min = (s.contact.k_n if s.contact.stiffness_rule == "given"
+                 else s.grain_material.youngs_modulus * s.d_min * (0.5 if s.contact.stiffness_rule == "E_r" else 1))
+        column = count * mass / (s.grain_material.density * 0.55 * math.pi * D * D / 4)
+    except (ArithmeticError, ValueError):
+        mass = m_min = k_min = column = math.nan
+        count = 0
+    if not (0 < m_min and math.isfinite(mass) and 0 < k_min < math.inf and math.isfinite(column)):
+        raise SceneError(f"{file}: [grains] diameter = {d}, [materials.{_name(s.grains.material)}] density = "
+                         f"{s.grain_material.density}, youngs_modulus = {s.grain_material.youngs_modulus}: the "
+                         f"grain mass ({m_min:.3g} kg) or contact stiffness ({k_min:.3g} N/m) is not a positive "
+                         f"finite number; use physical magnitudes (SI units)")
     for p in PAIR_NAMES:
         _check_pair(file, p, getattr(s.pairs, p))
     e = s.effects
@@ -378,7 +421,9 @@ def _check_scene(s: Scene, file: str):
 
 def _lattice_sites(diameter: float, d: float) -> int:
     """Number of square-lattice sites (spacing 1.1 d) inside a circle of the tube less one grain radius."""
-    from .fill import lattice_sites
+    from .fill import SPACING, lattice_sites
+    if diameter / d > 400:   # the exact count builds a (D/d)^2 mesh: use the area estimate instead
+        return int(math.pi * (0.5 * diameter - 0.5 * d) ** 2 / (SPACING * d) ** 2)
     return len(lattice_sites(diameter, d))
 
 
