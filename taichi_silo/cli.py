@@ -176,11 +176,14 @@ def cmd_scene(args) -> int:
         print(f"warning: {w}", file=sys.stderr)
     from .guards import timestep_report
     from .output import provenance, write_outputs
-    from .protocol import FillRun, Interrupted, RunResult
+    from .protocol import FillRun, Interrupted, RunResult, StopRequest
 
-    def _term(signum, frame):
-        raise Interrupted(f"stopped by signal {signal.Signals(signum).name}")
-    old = signal.signal(signal.SIGTERM, _term)    # from here on, SIGTERM and Ctrl-C keep what was measured
+    stop = StopRequest()
+
+    def _signal(signum, frame):
+        stop("interrupted by the user (Ctrl-C)" if signum == signal.SIGINT
+             else f"stopped by signal {signal.Signals(signum).name}")
+    old = {sig: signal.signal(sig, _signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     prov = provenance(scene, None, args.seed)
     rrd = None
     try:
@@ -196,18 +199,19 @@ def cmd_scene(args) -> int:
             every = args.record_every or scene.output.record_every or default_record_every(scene)
             observers.append(Recorder(rrd, scene, model, every, connect=args.connect, provenance=prov))
         engine = Engine(model)
-        run = FillRun(scene, engine, model, seed=args.seed, observers=observers)
+        run = FillRun(scene, engine, model, seed=args.seed, observers=observers, stop=stop)
         print(f"taichi_silo: {scene.name}: {model.capacity} grains in {scene.fill.batch_count}-grain batches, "
               f"dt {scene.time.dt:g} s, {info.arch} {info.precision}, seed {args.seed} -> {out}/",
               file=sys.stderr)
-        # ti.init and rerun's recording stream install C-level SIGTERM handlers: take SIGTERM back
-        signal.signal(signal.SIGTERM, _term)
+        for sig in old:                   # take the signals back from anything that installed its own
+            signal.signal(sig, _signal)
         result = run.run()
     except (Interrupted, KeyboardInterrupt) as err:   # during Taichi start-up or compilation
         result = RunResult(status="interrupted",
                            reason=f"{err or 'interrupted by the user (Ctrl-C)'} before the first step")
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     doc = write_outputs(out, scene, result, prov, timestep_report(model, scene.time.dt))
     print_summary(doc, out, rrd)
     if result.status == "unstable":

@@ -125,7 +125,8 @@ def summary(scene, result, prov: dict, timestep: dict) -> dict:
             "steps": result.steps, "sim_time_s": result.sim_time, "wall_time_s": result.wall_time,
             "unsettled_levels": [lv["level"] for lv in result.levels if not lv["settled"]],
             "fit": fit_summary(result.levels, scene),
-            "protocol": {"reading": "as_poured", "batch_count": f.batch_count, "pour_height_m": f.pour_height,
+            "protocol": {"reading": f.base_reading, "base_drop_m": (f.base_drop or 0.05 * scene.d_mean)
+                         if f.base_reading == "mobilised" else 0.0, "batch_count": f.batch_count, "pour_height_m": f.pour_height,
                          "pour_speed_m_s": f.pour_speed, "settle_ratio": f.settle_ratio,
                          "settle_min_time_s": f.settle_min_time, "settle_max_time_s": f.settle_max_time,
                          "average_window_s": f.average_window, "dt_s": timestep["dt"]},

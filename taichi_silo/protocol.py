@@ -50,8 +50,25 @@ class Interrupted(BaseException):
     going when its own logging fails) can swallow it."""
 
 
+class StopRequest:
+    """Set from a signal handler; the run loop checks it between kernel launches and stops cleanly there.
+
+    Raising straight from a signal handler is not safe: the exception can land inside library code that
+    swallows it (Taichi's kernel compilation has bare ``except:`` clauses), and the signal would be lost.
+    """
+    def __init__(self):
+        self.reason = ""
+        self.armed = False        # False until the run loop polls it: before that, the handler raises
+
+    def __call__(self, reason: str):
+        self.reason = self.reason or reason
+        if not self.armed:
+            raise Interrupted(reason)
+
+
 class FillRun:
-    def __init__(self, scene, engine, model: Model, seed: int = 0, observers=(), dt: float | None = None):
+    def __init__(self, scene, engine, model: Model, seed: int = 0, observers=(), dt: float | None = None,
+                 stop: StopRequest | None = None):
         self.scene = scene
         self.engine = engine
         self.model = model
@@ -63,9 +80,13 @@ class FillRun:
         self.sim_time = 0.0
         self.result = RunResult()
         self.energy_ref = None
+        self.base_z = model.base_z
+        self.stop = stop or StopRequest()
 
     # -- helpers
     def _advance(self, steps: int):
+        if self.stop.reason:
+            raise Interrupted(self.stop.reason)
         self.engine.step(self.n, self.dt, steps)
         self.step_count += steps
         self.sim_time += steps * self.dt
@@ -77,7 +98,7 @@ class FillRun:
 
     def surface(self, diag=None) -> float:
         if self.n == 0:
-            return self.model.base_z
+            return self.base_z
         diag = diag or self.engine.diagnostics(self.n)
         return diag["z_top"]
 
@@ -100,10 +121,10 @@ class FillRun:
         g = max(self.model.gravity, 1e-9)
         return (-v0 + math.sqrt(v0 * v0 + 2 * g * drop)) / g
 
-    def _settle(self, fall_time: float):
+    def _settle(self, fall_time: float, min_time: float | None = None):
         f = self.scene.fill
         t0 = self.sim_time
-        t_min = f.settle_min_time + fall_time
+        t_min = (f.settle_min_time if min_time is None else min_time) + fall_time
         while True:
             self._advance(f.check_every)
             diag = self.engine.diagnostics(self.n)
@@ -115,6 +136,23 @@ class FillRun:
                 return elapsed, True, ratio, diag
             if elapsed >= f.settle_max_time:
                 return elapsed, False, ratio, diag
+
+    def _mobilise(self):
+        """Lower the base by base_drop at base_drop_speed, so that wall friction is mobilised upward."""
+        f = self.scene.fill
+        drop = f.base_drop or 0.05 * self.scene.d_mean
+        chunk = f.sample_every
+        steps = max(chunk, int(round(drop / f.base_drop_speed / self.dt)))
+        z0 = self.base_z
+        done = 0
+        while done < steps:
+            k = min(chunk, steps - done)
+            done += k
+            self.base_z = z0 - drop * done / steps
+            self.engine.set_base_z(self.base_z)
+            self._advance(k)
+        d = self.engine.diagnostics(self.n)
+        self.energy_ref = d["e_kin"] + d["e_pot"]   # E_pot is measured from the base, which moved
 
     def _measure(self):
         f = self.scene.fill
@@ -136,19 +174,25 @@ class FillRun:
         t_wall = time.perf_counter()
         res = self.result
         res.grains = self.model.capacity
-        for ob in self.observers:
-            ob.on_start(self)
         try:
+            for ob in self.observers:
+                ob.on_start(self)
+            self.stop.armed = True
             while self.n < self.model.capacity:
                 fall = self._pour()
                 settle_time, settled, ratio, diag = self._settle(fall)
+                if self.scene.fill.base_reading == "mobilised":
+                    self._mobilise()
+                    more, settled2, ratio, diag = self._settle(0.0, min_time=0.0)
+                    settle_time += more
+                    settled = settled and settled2
                 base, wall = self._measure()
                 g = self.model.gravity or G
                 level = {
                     "level": len(res.levels) + 1, "grain_count": self.n,
                     "m_t_kg": float(self.model.mass[:self.n].sum()),
                     "m_a_kg": float(base.mean() / g), "m_a_std_kg": float(base.std() / g),
-                    "wall_force_n": float(wall.mean()), "fill_height_m": float(diag["z_top"] - self.model.base_z),
+                    "wall_force_n": float(wall.mean()), "fill_height_m": float(diag["z_top"] - self.base_z),
                     "settle_time_s": settle_time, "sim_time_s": self.sim_time, "steps": self.step_count,
                     "settled": bool(settled), "e_ratio": float(ratio)}
                 res.levels.append(level)
@@ -160,6 +204,7 @@ class FillRun:
             res.status = "interrupted"
             res.reason = str(err) or "interrupted by the user (Ctrl-C)"
         finally:
+            self.stop.armed = False
             res.sim_time, res.steps = self.sim_time, self.step_count
             res.wall_time = time.perf_counter() - t_wall
             for ob in self.observers:

@@ -152,6 +152,14 @@ class Fill:
                             check=_positive)
     check_every: int = key(200, unit="steps", doc="interval of the settling test and run-time guards",
                            check=_positive)
+    base_reading: str = key("as_poured", doc="as_poured: a rigid base read after settling; mobilised: after "
+                            "settling, the base is lowered by base_drop at base_drop_speed (as a balance's "
+                            "platform sinks), the column settles again, then the base is read (PHYSICS.md "
+                            "section 7)", choices=("as_poured", "mobilised"))
+    base_drop: float = key(0.0, unit="m", doc="how far the base is lowered per level when mobilised (0 = 5 % of "
+                           "the mean grain diameter)", check=_nonneg)
+    base_drop_speed: float = key(0.005, unit="m/s", doc="speed at which the base is lowered when mobilised",
+                                 check=_positive)
 
 
 @dataclass(frozen=True)

@@ -47,13 +47,14 @@ pour_height = {pour}
 settle_ratio = {settle}
 settle_min_time = 0.02
 average_window = {window}
+base_reading = "{reading}"
 """
 
 
 def make_scene(**kw):
     p = dict(D=0.05, H=0.3, d=0.004, n=10, rho=2500.0, E=1.0e6, e=0.5, mu=0.3, mu_w=0.3, mu_b=0.3,
              rule="E_d", k_n=0.0, gf="true", wf="true", bf="true", rot="true", grav="true", dt=1e-5,
-             batch=10, pour=0.01, settle=1e-5, window=0.01)
+             batch=10, pour=0.01, settle=1e-5, window=0.01, reading="as_poured")
     p.update(kw)
     if "d_min" in p:
         p["dline"] = f"diameter_min = {p['d_min']}\ndiameter_max = {p['d_max']}"

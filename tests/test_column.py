@@ -15,16 +15,17 @@ from taichi_silo.scene import load_scene
 
 def _fill(scene, seed=0):
     model, eng = engine_for(scene, seed)
-    res = FillRun(scene, eng, model, seed=seed).run()
+    run = FillRun(scene, eng, model, seed=seed)
+    res = run.run()
     assert res.complete, res.reason
-    return model, eng, res
+    return model, eng, res, run
 
 
 def test_frictionless_wall_base_carries_the_whole_weight(ti_f64):
     # 240 grains in three batches; grains rub on each other and on the base, but the wall is frictionless
     scene = make_scene(n=240, batch=80, D=0.025, H=0.2, d=0.004, rho=1200.0, E=5e5, e=0.4, mu=0.5,
                        mu_w=0.0, wf="false", dt=2e-5, settle=1e-5, window=0.02)
-    model, eng, res = _fill(scene)
+    model, eng, res, _ = _fill(scene)
     for lv in res.levels:
         assert lv["settled"]
         assert lv["m_a_kg"] == pytest.approx(lv["m_t_kg"], rel=0.01)
@@ -48,7 +49,7 @@ def test_wall_friction_makes_the_apparent_mass_saturate(ti_f64):
     """
     scene = make_scene(n=300, batch=30, D=0.02, H=0.25, d=0.004, rho=1000.0, E=5e5, e=0.4, mu=0.5,
                        mu_w=0.8, mu_b=0.5, dt=3e-5, settle=1e-5, window=0.02)
-    model, eng, res = _fill(scene)
+    model, eng, res, _ = _fill(scene)
     t = res.table()
     assert t["settled"].all()
     weight = t["m_t_kg"] * G
@@ -66,6 +67,22 @@ def test_wall_friction_makes_the_apparent_mass_saturate(ti_f64):
     rho_b = m_t[-1] / (math.pi * R * R * t["fill_height_m"][-1])
     mu_k = rho_b * math.pi * R ** 3 / (2 * fit.m_sat)
     assert 0.02 < mu_k < 1.0
+
+
+def test_mobilised_reading_lowers_the_base_and_mobilises_wall_friction(ti_f64):
+    """Lowering the base after each level (PHYSICS.md section 7) lets the column slide down the wall a little,
+    so friction is mobilised upward: the base then carries less than as poured, and never more than M_t."""
+    kw = dict(n=160, batch=40, D=0.02, H=0.2, d=0.004, rho=1000.0, E=5e5, e=0.4, mu=0.5, mu_w=0.8, mu_b=0.5,
+              dt=3e-5, settle=1e-5, window=0.02)
+    _, _, poured, _ = _fill(make_scene(**kw))
+    model, eng, mob, run = _fill(make_scene(reading="mobilised", **kw))
+    tp, tm = poured.table(), mob.table()
+    assert np.array_equal(tp["m_t_kg"], tm["m_t_kg"])
+    assert tm["m_a_kg"][-1] < tp["m_a_kg"][-1]
+    assert np.all(tm["m_a_kg"] <= tm["m_t_kg"] * 1.01)
+    # the base went down by 5 % of d per level, and the force balance still closes at rest
+    assert run.base_z == pytest.approx(-0.05 * 0.004 * len(tm["level"]), rel=1e-9)
+    assert np.allclose(tm["m_a_kg"] * G + tm["wall_force_n"], tm["m_t_kg"] * G, rtol=0.02)
 
 
 @pytest.mark.parametrize("path", sorted(SCENES.glob("*.toml")), ids=lambda p: p.stem)
