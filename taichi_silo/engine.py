@@ -14,23 +14,30 @@ Contract
 - Overflow of the tangential-history slots raises a flag that ``diagnostics()`` reports; nothing is dropped
   silently.
 
-Contact law: linear spring-dashpot normal force (clamped at zero: no attraction), Cundall-Strack tangential
-spring on the accumulated tangential displacement, rotated into the current tangent plane each step and
-truncated at the Coulomb limit, plus a tangential dashpot (PHYSICS.md section 3; the LAMMPS
-gran/hooke/history scheme).
+Contact laws (taichi_silo/contact.py, PHYSICS.md section 3): ``[contact] law`` picks linear spring-dashpot or
+Hertz-Mindlin with Tsuji damping at compile time; both share the Cundall-Strack tangential history (rotated
+into the current tangent plane each step, truncated at the Coulomb limit).  Effects (docs/effects.md) are
+Python attributes read with ``ti.static``: friction per contact type, rotation (only when something exerts a
+torque), rolling resistance, an attraction cap, background drag, a tilted gravity (tests) and the wall-force
+sensors; an effect that is off generates no code and allocates no field.
 """
 
 import numpy as np
 import taichi as ti
 
+from .contact import hertz_force, linear_force, rolling_torque
 from .grid import Grid
 from .model import PAIRS, Model
 
 # indices into the parameter field
-P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP = range(8)
-P_ZETA = 8                  # + pair index
-P_MU = P_ZETA + len(PAIRS)  # + pair index
-P_COUNT = P_MU + len(PAIRS)
+P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP, P_GX, P_GY, P_CAP, P_DRAG = range(12)
+NP = len(PAIRS)
+P_ZETA = 12                 # + pair index
+P_MU = P_ZETA + NP          # + pair index
+P_MUR = P_MU + NP           # rolling friction, + pair index
+P_ESTAR = P_MUR + NP        # Hertz E*, + pair index
+P_GSTAR = P_ESTAR + NP      # Hertz G*, + pair index
+P_COUNT = P_GSTAR + NP
 GG, GW, GB = range(3)
 
 # diagnostics slots
@@ -41,48 +48,31 @@ GG, GW, GB = range(3)
 @ti.func
 def contact_force(n, delta, v_c, m_eff, k_n, zeta, kt_ratio, etat_ratio, mu, s, dt,
                   friction: ti.template()):
-    """Force on grain i from one contact and the new tangential spring.
-
-    n: unit normal pointing into grain i; delta > 0: overlap; v_c: velocity of i's contact point relative to
-    the partner's; s: stored tangential displacement.  Returns (force, s_new, |F_n|).
-    """
-    eta_n = 2.0 * zeta * ti.sqrt(m_eff * k_n)
-    v_n = v_c.dot(n)
-    f_n = ti.max(k_n * delta - eta_n * v_n, 0.0)   # no attraction at the end of contact
-    force = f_n * n
-    s_new = ti.Vector([0.0, 0.0, 0.0], dt=float)
-    if ti.static(friction):
-        v_t = v_c - v_n * n
-        # rotate the stored displacement into the current tangent plane, keeping its length
-        s_len = s.norm()
-        s_p = s - s.dot(n) * n
-        sp_len = s_p.norm()
-        if sp_len > 0.0:
-            s_p *= s_len / sp_len
-        s_new = s_p + v_t * dt
-        k_t = kt_ratio * k_n
-        eta_t = etat_ratio * eta_n
-        f_t = -k_t * s_new - eta_t * v_t
-        ft_len = f_t.norm()
-        f_max = mu * f_n
-        if ft_len > f_max:
-            if ft_len > 0.0:
-                f_t *= f_max / ft_len
-            s_new = -(f_t + eta_t * v_t) / k_t
-        force += f_t
-    return force, s_new, f_n
+    """The linear law without attraction cap (kept for callers of the original signature)."""
+    return linear_force(n, delta, v_c, m_eff, k_n, zeta, kt_ratio, etat_ratio, mu, s, dt, 0.0, friction, False)
 
 
 @ti.data_oriented
 class Engine:
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, sensors: bool = True):
+        """``sensors``: keep the per-grain vertical base and wall forces that ``wall_forces()`` sums (the
+        fill protocol needs them; a benchmark or a test may leave them out)."""
         self.model = model
         fx = model.scene.effects
-        self.rotation = bool(fx.rotation)
+        # compile-time switches (read with ti.static; frozen at the first compile of this engine's kernels)
         self.grain_friction = bool(fx.grain_friction)
         self.wall_friction = bool(fx.wall_friction)
         self.base_friction = bool(fx.base_friction)
+        self.rolling = bool(fx.rolling_resistance)
+        # rotation only where something can turn a grain: a normal force alone exerts no torque on a sphere
+        self.rotation = bool(fx.rotation) and (self.grain_friction or self.wall_friction or self.base_friction
+                                               or self.rolling)
         self.gravity_on = bool(fx.gravity)
+        self.hertz = model.scene.contact.law == "hertz"
+        self.cap = fx.attraction_cap > 0
+        self.drag = fx.air_drag > 0
+        self.tilted = tuple(model.gravity_dir) != (0.0, 0.0, -1.0)
+        self.sensors = bool(sensors)
         n = model.capacity
         self.capacity = n
         self.slots = model.slots
@@ -91,8 +81,9 @@ class Engine:
         self.f = ti.Vector.field(3, float, n)
         self.radius = ti.field(float, n)
         self.mass = ti.field(float, n)
-        self.base_fz = ti.field(ti.f64, n)
-        self.wall_fz = ti.field(ti.f64, n)
+        if self.sensors:
+            self.base_fz = ti.field(ti.f64, n)
+            self.wall_fz = ti.field(ti.f64, n)
         self.overlap = ti.field(float, n)
         if self.rotation:
             self.w = ti.Vector.field(3, float, n)
@@ -106,6 +97,9 @@ class Engine:
             self.spring_wall = ti.Vector.field(3, float, n)
         if self.base_friction:
             self.spring_base = ti.Vector.field(3, float, n)
+        # template arguments of _wall; read only where the matching friction switch is on
+        self._spring_wall = self.spring_wall if self.wall_friction else self.x
+        self._spring_base = self.spring_base if self.base_friction else self.x
         self.par = ti.field(float, P_COUNT)
         self.diag = ti.field(ti.f64, D_COUNT)
         self.sums = ti.field(ti.f64, 4)
@@ -116,7 +110,11 @@ class Engine:
 
     def _upload(self, m: Model):
         par = np.zeros(P_COUNT)
-        par[P_GZ] = -m.gravity
+        gdir = np.asarray(m.gravity_dir, float)
+        par[P_GX], par[P_GY] = m.gravity * gdir[0], m.gravity * gdir[1]
+        par[P_GZ] = -m.gravity if not self.tilted else m.gravity * gdir[2]
+        par[P_CAP] = m.scene.effects.attraction_cap
+        par[P_DRAG] = m.scene.effects.air_drag
         par[P_R] = m.tube_radius
         par[P_ZB] = m.base_z
         par[P_TOP] = m.base_z + m.scene.silo.height
@@ -125,6 +123,9 @@ class Engine:
         for k, name in enumerate(PAIRS):
             par[P_ZETA + k] = m.pairs[name].zeta
             par[P_MU + k] = m.pairs[name].friction
+            par[P_MUR + k] = m.pairs[name].rolling_friction
+            par[P_ESTAR + k] = m.e_star[name]
+            par[P_GSTAR + k] = m.g_star[name]
         self.par.from_numpy(par.astype(self.par.to_numpy().dtype))
         self.radius.from_numpy(m.radius.astype(self.radius.to_numpy().dtype))
         self.mass.from_numpy(m.mass.astype(self.mass.to_numpy().dtype))
@@ -188,6 +189,8 @@ class Engine:
 
     def wall_forces(self, n):
         """(vertical force of the base on the grains, vertical force of the side wall on the grains), N."""
+        if not self.sensors:
+            raise RuntimeError("this Engine was built with sensors=False: no wall forces are kept")
         self._sum_wall(n)
         s = self.sums.to_numpy()
         return float(s[0]), float(s[1])
@@ -206,10 +209,11 @@ class Engine:
     def _sum_wall(self, n: ti.i32):
         for k in range(4):
             self.sums[k] = 0.0
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            self.sums[0] += self.base_fz[i]
-            self.sums[1] += self.wall_fz[i]
+        if ti.static(self.sensors):
+            ti.loop_config(serialize=True)
+            for i in range(n):
+                self.sums[0] += self.base_fz[i]
+                self.sums[1] += self.wall_fz[i]
 
     @ti.kernel
     def _diagnose(self, n: ti.i32):
@@ -256,11 +260,48 @@ class Engine:
         self._integrate(n, dt)
 
     @ti.func
+    def _law(self, nrm, delta, v_c, m_eff, r_eff, k_n, pair: ti.template(), s_old, dt, friction: ti.template()):
+        """The scene's contact law for one contact of pair type ``pair`` (GG, GW or GB)."""
+        force = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        s_new = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        f_n = 0.0
+        if ti.static(self.hertz):
+            force, s_new, f_n = hertz_force(nrm, delta, v_c, m_eff, r_eff, self.par[P_ESTAR + pair],
+                                            self.par[P_GSTAR + pair], self.par[P_ZETA + pair],
+                                            self.par[P_MU + pair], s_old, dt, self.par[P_CAP], friction,
+                                            self.cap)
+        else:
+            force, s_new, f_n = linear_force(nrm, delta, v_c, m_eff, k_n, self.par[P_ZETA + pair],
+                                             self.par[P_KT], self.par[P_ETAT], self.par[P_MU + pair], s_old,
+                                             dt, self.par[P_CAP], friction, self.cap)
+        return force, s_new, f_n
+
+    @ti.func
+    def _wall(self, i, nrm, delta, vi, wi, ri, mi, pair: ti.template(), spring: ti.template(),
+              friction: ti.template(), dt):
+        """Force and torque on grain i from a wall (side or base) it overlaps by delta > 0."""
+        kna = self.par[P_KNA]
+        knb = self.par[P_KNB]
+        v_c = vi
+        if ti.static(self.rotation):
+            v_c -= ri * wi.cross(nrm)
+        s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        if ti.static(friction):
+            s_old = spring[i]
+        force, s_new, f_n = self._law(nrm, delta, v_c, mi, ri, kna * 2.0 * ri + knb, pair, s_old, dt, friction)
+        if ti.static(friction):
+            spring[i] = s_new
+        tq = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        if ti.static(self.rotation):
+            tq = (-ri * nrm).cross(force)
+            if ti.static(self.rolling):
+                tq += rolling_torque(nrm, wi, f_n, self.par[P_MUR + pair], ri, self.inv_inertia[i], dt)
+        return force, tq
+
+    @ti.func
     def _forces(self, n, dt, nz):
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
-        kt_ratio = self.par[P_KT]
-        etat_ratio = self.par[P_ETAT]
         big_r = self.par[P_R]
         z_base = self.par[P_ZB]
         for i in range(n):
@@ -279,8 +320,6 @@ class Engine:
             if ti.static(self.grain_friction):
                 old_count = self.slot_count[i]
                 new_count = old_count
-            zeta = self.par[P_ZETA + GG]
-            mu = self.par[P_MU + GG]
             c = self.grid.cell_coords_clamped(xi, nz)
             for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
                 lo, hi = self.grid.row_range(c, dy, dz, nz)
@@ -310,8 +349,9 @@ class Engine:
                                         slot = k
                                         s_old = self.spring[i, k]
                                         break
-                            force, s_new, f_n = contact_force(nrm, delta, v_c, m_eff, k_n, zeta, kt_ratio,
-                                                              etat_ratio, mu, s_old, dt, self.grain_friction)
+                            r_eff = ri * rj / rs
+                            force, s_new, f_n = self._law(nrm, delta, v_c, m_eff, r_eff, k_n, GG, s_old, dt,
+                                                          self.grain_friction)
                             if ti.static(self.grain_friction):
                                 if slot < 0:
                                     if new_count < self.slots:
@@ -325,6 +365,9 @@ class Engine:
                             fi += force
                             if ti.static(self.rotation):
                                 ti_ += (-ri * nrm).cross(force)
+                                if ti.static(self.rolling):
+                                    ti_ += rolling_torque(nrm, wi - self.w[j], f_n, self.par[P_MUR + GG], r_eff,
+                                                          self.inv_inertia[i] + self.inv_inertia[j], dt)
             if ti.static(self.grain_friction):
                 # keep the slots seen this step, in order; contacts that ended are freed
                 w_ = 0
@@ -341,20 +384,10 @@ class Engine:
             fw = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if delta_w > 0.0 and rho > 0.0:
                 nrm = ti.Vector([-xi[0] / rho, -xi[1] / rho, 0.0], dt=float)
-                v_c = vi
-                if ti.static(self.rotation):
-                    v_c -= ri * wi.cross(nrm)
-                s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                if ti.static(self.wall_friction):
-                    s_old = self.spring_wall[i]
-                force, s_new, f_n = contact_force(nrm, delta_w, v_c, mi, kna * 2.0 * ri + knb,
-                                                  self.par[P_ZETA + GW], kt_ratio, etat_ratio,
-                                                  self.par[P_MU + GW], s_old, dt, self.wall_friction)
-                if ti.static(self.wall_friction):
-                    self.spring_wall[i] = s_new
-                if ti.static(self.rotation):
-                    ti_ += (-ri * nrm).cross(force)
-                fw = force
+                fw, tw = self._wall(i, nrm, delta_w, vi, wi, ri, mi, GW,
+                                    self._spring_wall,
+                                    self.wall_friction, dt)
+                ti_ += tw
                 ovl = ti.max(ovl, delta_w / ri)
             elif ti.static(self.wall_friction):
                 self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
@@ -363,26 +396,17 @@ class Engine:
             fb = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if delta_b > 0.0:
                 nrm = ti.Vector([0.0, 0.0, 1.0], dt=float)
-                v_c = vi
-                if ti.static(self.rotation):
-                    v_c -= ri * wi.cross(nrm)
-                s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                if ti.static(self.base_friction):
-                    s_old = self.spring_base[i]
-                force, s_new, f_n = contact_force(nrm, delta_b, v_c, mi, kna * 2.0 * ri + knb,
-                                                  self.par[P_ZETA + GB], kt_ratio, etat_ratio,
-                                                  self.par[P_MU + GB], s_old, dt, self.base_friction)
-                if ti.static(self.base_friction):
-                    self.spring_base[i] = s_new
-                if ti.static(self.rotation):
-                    ti_ += (-ri * nrm).cross(force)
-                fb = force
+                fb, tb = self._wall(i, nrm, delta_b, vi, wi, ri, mi, GB,
+                                    self._spring_base,
+                                    self.base_friction, dt)
+                ti_ += tb
                 ovl = ti.max(ovl, delta_b / ri)
             elif ti.static(self.base_friction):
                 self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             self.f[i] = fi + fw + fb
-            self.base_fz[i] = ti.cast(fb[2], ti.f64)
-            self.wall_fz[i] = ti.cast(fw[2], ti.f64)
+            if ti.static(self.sensors):
+                self.base_fz[i] = ti.cast(fb[2], ti.f64)
+                self.wall_fz[i] = ti.cast(fw[2], ti.f64)
             self.overlap[i] = ovl
             if ti.static(self.rotation):
                 self.tq[i] = ti_
@@ -392,7 +416,12 @@ class Engine:
         gz = self.par[P_GZ]
         for i in range(n):
             a = self.f[i] / self.mass[i]
-            a[2] += gz
+            if ti.static(self.tilted):
+                a += ti.Vector([self.par[P_GX], self.par[P_GY], gz], dt=float)
+            else:
+                a[2] += gz
+            if ti.static(self.drag):
+                a -= self.par[P_DRAG] * self.v[i]   # background drag F = -c m v
             v = self.v[i] + a * dt          # semi-implicit Euler: velocity first ...
             self.v[i] = v
             self.x[i] += v * dt             # ... then position with the new velocity

@@ -161,12 +161,37 @@ def timestep_report(model, dt: float) -> dict:
             "t_contact": t_c, "shortest_contact": shortest["contact"], "resolution": t_c / dt,
             "dt_resolved": _floor_sig(t_c / MIN_RESOLUTION),
             "k_n_max": single["k_n"], "m_min": float(np.min(model.mass)), "m_eff": single["m_eff"],
-            "stable": dt <= dt_stable, "resolved": t_c / dt >= MIN_RESOLUTION}
+            "stable": dt <= dt_stable, "resolved": t_c / dt >= MIN_RESOLUTION, **hertz_times(model)}
+
+
+def hertz_times(model) -> dict:
+    """For the Hertz-Mindlin law (PHYSICS.md section 4): the Rayleigh step of the smallest grain,
+    dt_R = pi R sqrt(rho / G) / (0.1631 nu + 0.8766) with G = E / (2 (1 + nu)) of the grain material, and the
+    Hertz contact time t_H = 2.87 (m*^2 / (R* E*^2 v_max))^(1/5) of the shortest contact (two smallest grains
+    or the smallest on a wall) at v_max = pour speed + free fall over the tube height (the worst impact).
+    LIGGGHTS warns above 0.1 of either.  Empty for the linear law (its keys above are the linear ones)."""
+    scene = model.scene
+    if scene.contact.law != "hertz":
+        return {}
+    gm = scene.grain_material
+    r = float(np.min(model.radius))
+    m = float(np.min(model.mass))
+    shear = gm.youngs_modulus / (2 * (1 + gm.poisson_ratio))
+    dt_r = math.pi * r * math.sqrt(gm.density / shear) / (0.1631 * gm.poisson_ratio + 0.8766)
+    v_max = scene.fill.pour_speed + math.sqrt(2 * model.gravity * scene.silo.height) or 1.0
+    t_h = min(2.87 * (m_eff ** 2 / (r_eff * e_s ** 2 * v_max)) ** 0.2
+              for m_eff, r_eff, e_s in ((m / 2, r / 2, model.e_star["grain_grain"]),
+                                        (m, r, model.e_star["grain_wall"]), (m, r, model.e_star["grain_base"])))
+    return {"law": "hertz", "dt_rayleigh": dt_r, "t_hertz": t_h, "v_max_hertz": v_max,
+            "hertz_dt_ok": model.scene.time.dt <= 0.1 * min(dt_r, t_h)}
 
 
 def report_lines(r: dict) -> list[str]:
     """The report as the lines ``python -m taichi_silo check`` can print."""
-    return [
+    hertz = [f"Hertz: Rayleigh step    {r['dt_rayleigh']:.3g} s, Hertz time {r['t_hertz']:.3g} s at "
+             f"{r['v_max_hertz']:.3g} m/s (LIGGGHTS: dt <= 0.1 of either) -> "
+             f"{'ok' if r['dt'] <= 0.1 * min(r['dt_rayleigh'], r['t_hertz']) else 'WARNING'}"] if "t_hertz" in r else []
+    return hertz + [
         f"dt                      {r['dt']:.3g} s",
         f"stability limit         {r['dt_stable']:.3g} s  (packing of Z = {r['z_packing']} contacts per grain, "
         f"dashpots included) -> {'ok' if r['stable'] else 'REFUSED: use dt <= %.3g s' % r['dt_stable_safe']}",

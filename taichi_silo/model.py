@@ -8,6 +8,14 @@ Taichi fields, so one compiled kernel serves every scene with the same effects.
 Linear spring-dashpot (PHYSICS.md section 3): k_n = a * d_pair + b with d_pair = r_i + r_j (a wall counts as
 the grain's own diameter), eta_n = 2 zeta sqrt(m_eff k_n), zeta = -ln e / sqrt(ln^2 e + pi^2),
 k_t = k_t_ratio * k_n, eta_t = tangential_damping_ratio * eta_n.
+
+Hertz-Mindlin (PHYSICS.md section 3): per pair, from the two materials' own E and nu (a wall or the base
+with its own material), 1/E* = (1 - nu_i^2)/E_i + (1 - nu_j^2)/E_j and
+1/G* = 2 (2 - nu_i)(1 + nu_i)/E_i + 2 (2 - nu_j)(1 + nu_j)/E_j; restitution, friction and rolling friction
+follow the mixing rule above (geometric mean, or a [pairs.*] override).
+
+``gravity_dir`` (a unit vector, default (0, 0, -1)) is not a scene key: tests tilt gravity to model an
+incline (the engine has a horizontal base plate only).
 """
 from __future__ import annotations
 
@@ -45,6 +53,16 @@ def _mix(a: float, b: float) -> float:
     return math.sqrt(a * b)
 
 
+def e_star(e1: float, nu1: float, e2: float, nu2: float) -> float:
+    """Effective Young's modulus of a contact (Hertz)."""
+    return 1.0 / ((1 - nu1 * nu1) / e1 + (1 - nu2 * nu2) / e2)
+
+
+def g_star(e1: float, nu1: float, e2: float, nu2: float) -> float:
+    """Effective shear modulus of a contact (Mindlin), as in LIGGGHTS."""
+    return 1.0 / (2 * (2 - nu1) * (1 + nu1) / e1 + 2 * (2 - nu2) * (1 + nu2) / e2)
+
+
 @dataclass(frozen=True)
 class PairParams:
     restitution: float
@@ -75,6 +93,9 @@ class Model:
     dims: tuple                 # (nx, ny, nz)
     origin: tuple               # lower corner of the grid
     slots: int = SLOTS
+    e_star: dict = None         # pair name -> E* (Pa), Hertz
+    g_star: dict = None         # pair name -> G* (Pa), Hertz
+    gravity_dir: tuple = (0.0, 0.0, -1.0)
 
     @classmethod
     def from_scene(cls, scene: Scene, seed: int = 0) -> "Model":
@@ -105,12 +126,16 @@ class Model:
                 rolling_friction=(ov.rolling_friction if ov.rolling_friction >= 0
                                   else _mix(gm.rolling_friction, other.rolling_friction)))
         fx = scene.effects
-        if not fx.grain_friction:
-            pairs["grain_grain"] = PairParams(pairs["grain_grain"].restitution, 0.0, 0.0)
-        if not fx.wall_friction:
-            pairs["grain_wall"] = PairParams(pairs["grain_wall"].restitution, 0.0, 0.0)
-        if not fx.base_friction:
-            pairs["grain_base"] = PairParams(pairs["grain_base"].restitution, 0.0, 0.0)
+        for name, on in zip(PAIRS, (fx.grain_friction, fx.wall_friction, fx.base_friction)):
+            if not on:   # friction switched off: its coefficient is ignored (rolling friction is kept)
+                p = pairs[name]
+                pairs[name] = PairParams(p.restitution, 0.0, p.rolling_friction)
+        if not fx.rolling_resistance:
+            pairs = {k: PairParams(p.restitution, p.friction, 0.0) for k, p in pairs.items()}
+        es = {name: e_star(gm.youngs_modulus, gm.poisson_ratio, o.youngs_modulus, o.poisson_ratio)
+              for name, o in zip(PAIRS, (gm, wall, base))}
+        gs = {name: g_star(gm.youngs_modulus, gm.poisson_ratio, o.youngs_modulus, o.poisson_ratio)
+              for name, o in zip(PAIRS, (gm, wall, base))}
         D, H = scene.silo.diameter, scene.silo.height
         d_max = float(d.max())
         nxy = max(1, int(D // d_max))        # cells at least one largest diameter wide
@@ -120,7 +145,7 @@ class Model:
                    etat_ratio=c.tangential_damping_ratio, pairs=pairs,
                    gravity=G if fx.gravity else 0.0, cell=(D / nxy, D / nxy, H / nz),
                    dims=(nxy, nxy, nz), origin=(-0.5 * D, -0.5 * D, 0.0),
-                   slots=history_slots(d_max / float(d.min())))
+                   slots=history_slots(d_max / float(d.min())), e_star=es, g_star=gs)
 
     def k_n(self, d_pair):
         """Normal stiffness of a contact whose pair diameter (r_i + r_j, or 2 r for a wall) is d_pair."""

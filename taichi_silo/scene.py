@@ -108,8 +108,10 @@ class Pair:
 
 @dataclass(frozen=True)
 class Contact:
-    law: str = key("linear", doc="normal contact law: linear (spring-dashpot, the study's model)",
-                   choices=("linear",))
+    law: str = key("linear", doc="normal contact law: linear (spring-dashpot, the study's model) or hertz "
+                   "(Hertz-Mindlin with Tsuji damping: stiffness from youngs_modulus and poisson_ratio of both "
+                   "materials, E* and G*; stiffness_rule, k_n, k_t_ratio and tangential_damping_ratio are then "
+                   "unused)", choices=("linear", "hertz"))
     stiffness_rule: str = key("E_d", doc="how k_n follows from E: E_d (k_n = E*d, d the mean diameter of "
                               "the pair, a wall counts as the grain's own d), E_r (k_n = E*d/2), or given "
                               "(use k_n)", choices=("E_d", "E_r", "given"))
@@ -122,11 +124,23 @@ class Contact:
 
 @dataclass(frozen=True)
 class Effects:
+    """Which physics the engine compiles (docs/effects.md).  Normal contact between grains and with the walls
+    is always on; its law is [contact] law.  An effect switched off generates no code and no memory."""
     gravity: bool = key(True, doc="gravity g = 9.81 m/s^2 along -z")
-    grain_friction: bool = key(True, doc="tangential spring-dashpot with Coulomb limit between grains")
-    wall_friction: bool = key(True, doc="tangential friction on the side wall")
-    base_friction: bool = key(True, doc="tangential friction on the base plate")
-    rotation: bool = key(True, doc="grain rotation (needed by any friction)")
+    grain_friction: bool = key(True, doc="tangential spring-dashpot with Coulomb limit and contact history "
+                               "between grains (coefficient: [pairs.grain_grain] friction)")
+    wall_friction: bool = key(True, doc="tangential friction with history on the side wall (coefficient: "
+                              "[pairs.grain_wall] friction); off: the wall friction values are ignored")
+    base_friction: bool = key(True, doc="tangential friction with history on the base plate (coefficient: "
+                              "[pairs.grain_base] friction)")
+    rotation: bool = key(True, doc="grain rotation (needed by any friction and by rolling_resistance; "
+                         "allocated only when one of them is on)")
+    rolling_resistance: bool = key(False, doc="constant-torque rolling resistance |M_r| <= mu_r R* F_n "
+                                   "(coefficient: rolling_friction); needs rotation")
+    attraction_cap: float = key(0.0, unit="N", doc="largest attractive (pulling) normal force a damped contact "
+                                "may exert at its end; 0 clamps F_n >= 0 (no attraction)", check=_nonneg)
+    air_drag: float = key(0.0, unit="1/s", doc="background drag F = -air_drag m v on every grain (0 = off)",
+                          check=_nonneg)
 
 
 @dataclass(frozen=True)
@@ -165,8 +179,8 @@ class Fill:
 @dataclass(frozen=True)
 class Output:
     record: bool = key(True, doc="write a rerun recording NAME.rrd")
-    record_every: float = key(0.0, unit="s", doc="simulated time between recorded frames (0 = choose so a "
-                              "run stays near 200 frames... see --record-every)", check=_nonneg)
+    record_every: float = key(0.0, unit="s", doc="simulated time between recorded frames (0 = about 200 frames "
+                              "per run; --record-every overrides)", check=_nonneg)
 
 
 @dataclass(frozen=True)
@@ -410,7 +424,7 @@ def _check_scene(s: Scene, file: str):
         _check_pair(file, p, getattr(s.pairs, p))
     e = s.effects
     if not e.rotation:
-        for name in ("grain_friction", "wall_friction", "base_friction"):
+        for name in ("grain_friction", "wall_friction", "base_friction", "rolling_resistance"):
             if getattr(e, name):
                 raise SceneError(f"{file}: [effects] rotation = false: {name} = true needs rotation; "
                                  f"switch rotation on or {name} off")

@@ -153,7 +153,7 @@ def test_unknown_key_names_it_and_suggests_the_close_one(path, close):
     ("materials", "steel", "materials"),
     ("pairs", 1, "must be a table"),
     ("pairs.grain_wall", "x", "must be a table"),
-    ("contact.law", "hertz", "allowed linear"),
+    ("contact.law", "hooke", "allowed linear, hertz"),
     ("contact.stiffness_rule", "E", "allowed E_d, E_r, given"),
     ("time.dt", float("nan"), "must be a finite number"),
     ("silo.height", float("inf"), "must be a finite number"),

@@ -1,0 +1,454 @@
+"""Throughput benchmark: taichi_silo against LAMMPS on the same grains, same packing, same machine, one run.
+
+What it measures (docs/performance.md has the results and the exact commands):
+  grain-steps/s   n * steps / seconds of a steady-state block (ours: after compile and a warm-up; LAMMPS: its
+                  "Loop time" of the measured run block); ours f64 and f32 on ``--threads`` CPU threads,
+                  LAMMPS with 1 and 2 MPI ranks (the faster counts); ratio = ours / LAMMPS best.
+  memory          peak resident memory (ru_maxrss) of the process that ran the case, each code in its own
+                  subprocess; per grain = peak / n, and the marginal cost (peak(N2) - peak(N1)) / (N2 - N1)
+                  in the summary.  LAMMPS: the largest of its MPI processes (1-rank run); its own estimate
+                  ("Per MPI rank memory allocation") is reported too.
+  first step      (``--first-step``) seconds from Engine(model) to the end of the first step, with an empty
+                  offline cache (TI_OFFLINE_CACHE_FILE_PATH = a new temp dir: "cold") and again with the
+                  same, now filled, cache ("warm"); import + ti.init reported apart.
+  physics check   (``--check``) base-plate force of both codes on the same settled packing, averaged over
+                  the last half of ``--check-steps`` steps, so that speed is compared at equal physics.
+  breakdown       (``--breakdown``) our per-step time split into binning / forces / integration / launch,
+                  timed with kernels of this file that call the engine's own ti.funcs one at a time.
+
+Identical initial states: "dense" = LAMMPS's settled packing (lammps_ref settles it from a 50 % lattice,
+E_kin/E_pot < 1e-5 or SETTLE_MAX steps, and writes ``data_file``); ours reads x, v, omega from that file
+(set_state: no tangential history; LAMMPS restarts with its history).  "loose" = lammps_ref.lattice_packing
+at 30 % with random velocities, the same arrays in both codes.  LAMMPS runs with ``clamp_normal=True``
+(``limit_damping``: no pull at the end of a contact), the same normal law as ours; it integrates with
+velocity Verlet, ours with semi-implicit Euler.
+
+Usage: python benchmarks/bench_throughput.py [--n 2000,10000,50000] [--packings loose,dense] [--check]
+       [--first-step] [--breakdown] [--arch gpu --no-lammps] [--json out.json] [--markdown table.md]
+"""
+
+import argparse
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import lammps_ref as L  # noqa: E402
+
+SIZES = {  # N -> (tube diameter D, tube height H): 50 mm up to 10k, wider above so that z stays < 1 m (f32)
+    2000: (0.05, 0.15), 10000: (0.05, 0.75), 50000: (0.10, 0.85), 200000: (0.20, 0.80),
+    1000000: (0.45, 0.80), 2000000: (0.64, 0.80), 4000000: (0.90, 0.80)}
+SETTLE_MAX = {2000: 30000, 10000: 15000, 50000: 6000, 200000: 3000, 1000000: 2000}
+PHYS = dict(d=0.004, density=2700.0, k_n=1.04e6 * 0.004, e=0.9, mu=0.3, wall_friction=0.3, base_friction=0.3,
+            dt=1e-5, seed=1, clamp_normal=True, settle_ratio=1e-5)
+E_YOUNG = 1.04e6  # k_n = E d = 4160 N/m (paper_4mm_50mm)
+DEFAULT_STEPS = {2000: 3000, 10000: 1000, 50000: 300, 200000: 60, 1000000: 12, 2000000: 6, 4000000: 4}
+
+SCENE = """
+[silo]
+diameter = {D}
+height = {H}
+wall_material = "wall"
+[grains]
+material = "paper_grain"
+diameter = 0.004
+count = {n}
+[materials.paper_grain]
+density = 2700.0
+youngs_modulus = {E}
+restitution = 0.9
+friction = 0.3
+[materials.wall]
+density = 1190.0
+youngs_modulus = {E}
+restitution = 0.9
+friction = 0.3
+[contact]
+law = "linear"
+stiffness_rule = "E_d"
+[time]
+dt = 1.0e-5
+[fill]
+batch_count = 50
+pour_height = 0.02
+settle_ratio = 1.0e-5
+settle_min_time = 0.05
+average_window = 0.02
+"""
+
+
+def case_for(n: int, packing: str, steps: int = 0) -> dict:
+    D, H = SIZES[n]
+    return dict(PHYS, n=n, D=D, H=H, packing=packing, steps=steps, settle_max_steps=SETTLE_MAX.get(n, 2000))
+
+
+def lmp_workdir(root: Path, n: int) -> Path:
+    return Path(root) / f"n{n}"
+
+
+def read_data_file(path: str, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x, v, omega (ordered by atom id) from a LAMMPS data file written by write_data (atom_style sphere)."""
+    lines = Path(path).read_text().splitlines()
+    x = np.zeros((n, 3)); v = np.zeros((n, 3)); w = np.zeros((n, 3))
+    sec = None
+    for ln in lines:
+        s = ln.split("#")[0].strip()
+        if not s:
+            continue
+        head = s.split()[0]
+        if head in ("Atoms", "Velocities"):
+            sec = head
+            continue
+        if head.isalpha():
+            sec = None
+            continue
+        if sec == "Atoms":
+            p = s.split()
+            x[int(p[0]) - 1] = [float(p[4]), float(p[5]), float(p[6])]
+        elif sec == "Velocities":
+            p = s.split()
+            i = int(p[0]) - 1
+            v[i] = [float(p[1]), float(p[2]), float(p[3])]
+            w[i] = [float(p[4]), float(p[5]), float(p[6])]
+    return x, v, w
+
+
+def initial_state(n: int, packing: str, lmp_root: Path | None):
+    """(x, v, w, source) shared by both codes."""
+    c = L.normalise_case(case_for(n, packing))
+    if packing == "dense" and lmp_root is not None:
+        key = L.physics_key(c)
+        dat = lmp_workdir(lmp_root, n) / f"settled_{key}.data"
+        if not dat.exists():  # settle it (LAMMPS, 2 ranks); cached in the workdir
+            L.run_lammps(case_for(n, "dense", 10), ranks=2, workdir=lmp_workdir(lmp_root, n))
+        x, v, w = read_data_file(str(dat), n)
+        return x, v, w, f"LAMMPS settled packing {dat.name}"
+    pos, vel = L.lattice_packing(c, 0.3 if packing == "loose" else 0.5)
+    src = "lattice 30 %" if packing == "loose" else "lattice 50 % (unsettled: no LAMMPS)"
+    return pos, vel, np.zeros_like(pos), src
+
+
+def rss_kb(who=resource.RUSAGE_SELF) -> int:
+    return resource.getrusage(who).ru_maxrss  # kB on Linux
+
+
+# ---------------------------------------------------------------------------------------------- workers
+def worker_ours(a) -> dict:
+    t0 = time.perf_counter()
+    from taichi_silo import runtime
+    info = runtime.init(a.arch, a.precision, cpu_threads=a.threads)
+    import taichi as ti
+    from taichi_silo.engine import Engine
+    from taichi_silo.model import Model
+    from taichi_silo.scene import parse_scene
+    t_init = time.perf_counter() - t0
+    rss_init = rss_kb()
+    n = a.n
+    D, H = SIZES[n]
+    scene = parse_scene(SCENE.format(D=D, H=H, n=n, E=E_YOUNG), "bench.toml")
+    model = Model.from_scene(scene, 1)
+    x, v, w, src = initial_state(n, a.packing, Path(a.lmp_root) if a.lmp_root else None)
+    t1 = time.perf_counter()
+    eng = Engine(model)
+    eng.set_state(x, v, w)
+    eng.set_active_height(float(x[:, 2].max()) + 0.02)
+    dt = PHYS["dt"]
+    eng.step(n, dt, 1)
+    ti.sync()
+    t_first = time.perf_counter() - t1
+    out = dict(code="ours", n=n, packing=a.packing, precision=a.precision, arch=info.arch, threads=a.threads,
+               init_s=t_init, first_step_s=t_first, state=src)
+    if a.mode == "first":
+        out["rss_kb"] = rss_kb()
+        return out
+    warm = max(2, a.steps // 10)
+    eng.step(n, dt, warm)
+    ti.sync()
+    t2 = time.perf_counter()
+    eng.step(n, dt, a.steps)
+    ti.sync()
+    el = time.perf_counter() - t2
+    out.update(steps=a.steps, loop_s=el, grain_steps_per_s=n * a.steps / el)
+    if a.mode == "check":  # base-plate force averaged over the last half of check_steps (samples every 10)
+        done, fb, fw = 0, [], []
+        while done < a.check_steps:
+            eng.step(n, dt, 10)
+            done += 10
+            if done > a.check_steps // 2:
+                b, s = eng.wall_forces(n)
+                fb.append(b); fw.append(s)
+        out.update(check_steps=a.check_steps, base_force_N=float(np.mean(fb)), wall_force_N=float(np.mean(fw)),
+                   weight_N=float(model.mass[:n].sum() * 9.81))
+    if a.mode == "breakdown":
+        out["breakdown_ms"] = breakdown(ti, eng, n, dt, max(5, a.steps // 2))
+    diag = eng.diagnostics(n)
+    out.update(nonfinite=diag["nonfinite"], outside=diag["outside"], slot_overflow=diag["slot_overflow"],
+               max_overlap_ratio=diag["max_overlap_ratio"], rss_kb=rss_kb(), rss_init_kb=rss_init)
+    return out
+
+
+def breakdown(ti, eng, n, dt, reps) -> dict:
+    """Per-step ms of the engine's pieces, each in a kernel of its own (the engine fuses them in one)."""
+    nz = eng.nz
+
+    @ti.kernel
+    def k_bin(n: ti.i32, nz: ti.i32):
+        eng.grid.build(eng.x, n, nz)
+
+    @ti.kernel
+    def k_forces(n: ti.i32, dt: float, nz: ti.i32):
+        eng._forces(n, dt, nz)
+
+    @ti.kernel
+    def k_integrate(n: ti.i32, dt: float):
+        eng._integrate(n, dt)
+
+    @ti.kernel
+    def k_count(n: ti.i32, nz: ti.i32):  # the binning's first loop alone, serial as in the engine
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            c = eng.grid.cell_index(eng.grid.cell_coords_clamped(eng.x[i], nz))
+            eng.grid.cell_of[i] = c
+
+    touch = ti.field(ti.i32, n)
+
+    @ti.kernel
+    def k_scan(n: ti.i32, nz: ti.i32):  # the force loop's neighbour scan alone: candidates, distance test
+        for i in range(n):
+            xi = eng.x[i]
+            ri = eng.radius[i]
+            cnt = 0
+            c = eng.grid.cell_coords_clamped(xi, nz)
+            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
+                lo, hi = eng.grid.row_range(c, dy, dz, nz)
+                for kk in range(lo, hi):
+                    j = eng.grid.sorted_id[kk]
+                    if j != i:
+                        d = xi - eng.x[j]
+                        rs = ri + eng.radius[j]
+                        if d.dot(d) < rs * rs:
+                            cnt += 1
+            touch[i] = cnt
+
+    @ti.kernel
+    def k_empty():
+        pass
+
+    def timed(f, *args):
+        f(*args); ti.sync()
+        t = time.perf_counter()
+        for _ in range(reps):
+            f(*args)
+        ti.sync()
+        return 1e3 * (time.perf_counter() - t) / reps
+
+    res = dict(step=timed(eng.step, n, dt, 1), binning=timed(k_bin, n, nz),
+               bin_cell_index_only=timed(k_count, n, nz), forces=timed(k_forces, n, dt, nz),
+               integrate=timed(k_integrate, n, dt), scan_only=timed(k_scan, n, nz),
+               empty_launch=timed(k_empty))
+    res["contacts_per_grain"] = float(touch.to_numpy().mean())
+    st, sid = eng.grid.neighbours_numpy()
+    cells = eng.grid.dims[0] * eng.grid.dims[1] * nz
+    occ = np.diff(st[:cells + 1])
+    res["cells"] = int(cells)
+    res["grains_per_occupied_cell"] = float(occ[occ > 0].mean()) if (occ > 0).any() else 0.0
+    res["candidates_per_grain"] = float(27 * res["grains_per_occupied_cell"])
+    return res
+
+
+def worker_lammps(a) -> dict:
+    case = case_for(a.n, a.packing, a.steps)
+    if a.mode == "check":
+        case["steps"] = a.check_steps
+    r = L.run_lammps(case, ranks=a.ranks, workdir=lmp_workdir(Path(a.lmp_root), a.n))
+    import re
+    m = re.findall(r"Per MPI rank memory allocation \(min/avg/max\) = ([0-9.]+) \| ([0-9.]+) \| ([0-9.]+)",
+                   Path(r["log"]).read_text())
+    out = dict(code="lammps", n=a.n, packing=a.packing, ranks=a.ranks, steps=r["steps"], loop_s=r["loop_s"],
+               grain_steps_per_s=r["grain_steps_per_s"], wall_s=r["wall_s"], base_force_N=r["base_force_N"],
+               wall_force_N=r["wall_force_N"], weight_N=r["weight_N"], version=r["lammps_version"],
+               rss_kb=rss_kb(resource.RUSAGE_CHILDREN), lammps_mem_mb_max=float(m[-1][2]) if m else None,
+               command=r["command"])
+    return out
+
+
+def spawn(args: list[str], env=None, timeout=1800) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker"] + args
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
+    for ln in reversed(p.stdout.splitlines()):
+        if ln.startswith("RESULT "):
+            return json.loads(ln[7:])
+    raise RuntimeError(f"worker failed: {' '.join(cmd)}\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}")
+
+
+# ---------------------------------------------------------------------------------------------- driver
+def fmt(v, nd=2):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worker", choices=("ours", "lammps"), help=argparse.SUPPRESS)
+    ap.add_argument("--mode", default="throughput", help=argparse.SUPPRESS)
+    ap.add_argument("--n", default="2000,10000,50000", help="comma-separated grain counts (of SIZES)")
+    ap.add_argument("--packings", default="loose,dense")
+    ap.add_argument("--precisions", default="f64,f32")
+    ap.add_argument("--ranks", default="1,2", help="LAMMPS MPI ranks to try")
+    ap.add_argument("--threads", type=int, default=2, help="our CPU threads")
+    ap.add_argument("--arch", default="cpu", choices=("cpu", "gpu"))
+    ap.add_argument("--steps", type=int, default=0, help="measured steps (default: by N, DEFAULT_STEPS)")
+    ap.add_argument("--no-lammps", action="store_true")
+    ap.add_argument("--check", action="store_true", help="physics check (base force) at the smallest two N")
+    ap.add_argument("--check-steps", type=int, default=4000)
+    ap.add_argument("--first-step", action="store_true", help="time to first step, cold and warm cache")
+    ap.add_argument("--breakdown", action="store_true", help="per-step time split of our engine")
+    ap.add_argument("--lmp-root", default=str(Path(tempfile.gettempdir()) / "bench_lmp"))
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--markdown", type=Path, default=None)
+    # worker-only
+    ap.add_argument("--packing", default="dense", help=argparse.SUPPRESS)
+    ap.add_argument("--precision", default="f64", help=argparse.SUPPRESS)
+    ap.add_argument("--rank-count", type=int, default=1, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+
+    if a.worker:
+        a.n = int(a.n)
+        a.ranks = a.rank_count
+        res = worker_ours(a) if a.worker == "ours" else worker_lammps(a)
+        print("RESULT " + json.dumps(res), flush=True)
+        return
+
+    ns = [int(s) for s in a.n.split(",")]
+    packings = a.packings.split(",")
+    precs = a.precisions.split(",")
+    ranks = [int(r) for r in a.ranks.split(",")]
+    lmp = not a.no_lammps
+    root = a.lmp_root if lmp else ""
+    rows, runs = [], []
+    print(f"machine: {os.cpu_count()} CPUs, {cpu_model()}", flush=True)
+    for n in ns:
+        steps = a.steps or DEFAULT_STEPS.get(n, 20)
+        for pk in packings:
+            base = ["--n", str(n), "--packing", pk, "--steps", str(steps), "--lmp-root", root,
+                    "--threads", str(a.threads), "--arch", a.arch]
+            if lmp and pk == "dense":  # make sure the settled packing exists before anything is timed
+                initial_state(n, pk, Path(root))
+            res = {}
+            # interleave: LAMMPS r1, ours p1, LAMMPS r2, ours p2, ...
+            seq = []
+            for k in range(max(len(ranks) if lmp else 0, len(precs))):
+                if lmp and k < len(ranks):
+                    seq.append(("lammps", ranks[k]))
+                if k < len(precs):
+                    seq.append(("ours", precs[k]))
+            for code, arg in seq:
+                if code == "lammps":
+                    r = spawn(["lammps"] + base + ["--rank-count", str(arg)])
+                    res[f"lammps_r{arg}"] = r
+                else:
+                    r = spawn(["ours"] + base + ["--precision", arg])
+                    res[f"ours_{arg}"] = r
+                runs.append(r)
+                print(f"  {code:6s} {arg!s:3s} n={n:7d} {pk:5s}: {r['grain_steps_per_s']:.3e} grain-steps/s, "
+                      f"peak RSS {r['rss_kb'] / 1024:.0f} MB", flush=True)
+            best = max((res[k]["grain_steps_per_s"] for k in res if k.startswith("lammps")), default=None)
+            best_r = max((k for k in res if k.startswith("lammps")), key=lambda k: res[k]["grain_steps_per_s"],
+                         default=None)
+            row = dict(n=n, packing=pk, steps=steps, lammps_best=best, lammps_best_ranks=best_r)
+            for p in precs:
+                o = res[f"ours_{p}"]
+                row[f"ours_{p}"] = o["grain_steps_per_s"]
+                row[f"ours_{p}_B_per_grain"] = o["rss_kb"] * 1024 / n
+                row[f"ours_{p}_marginal_B_per_grain"] = (o["rss_kb"] - o["rss_init_kb"]) * 1024 / n
+                row[f"ratio_{p}"] = o["grain_steps_per_s"] / best if best else None
+            for r_ in ranks:
+                if f"lammps_r{r_}" in res:
+                    row[f"lammps_r{r_}"] = res[f"lammps_r{r_}"]["grain_steps_per_s"]
+            if lmp and "lammps_r1" in res:
+                row["lammps_B_per_grain"] = res["lammps_r1"]["rss_kb"] * 1024 / n
+                row["lammps_own_estimate_B_per_grain"] = (res["lammps_r1"]["lammps_mem_mb_max"] or 0) * 2 ** 20 / n
+            rows.append(row)
+    extra = {}
+    if a.check and lmp:
+        extra["check"] = []
+        for n in ns[:2]:
+            base = ["--n", str(n), "--packing", "dense", "--steps", "10", "--lmp-root", root, "--threads",
+                    str(a.threads), "--mode", "check", "--check-steps", str(a.check_steps)]
+            lr = spawn(["lammps"] + base + ["--rank-count", "2"])
+            o = spawn(["ours"] + base + ["--precision", "f64"])
+            extra["check"].append(dict(n=n, steps=a.check_steps, lammps_base_N=lr["base_force_N"],
+                                       ours_base_N=o["base_force_N"], lammps_wall_N=lr["wall_force_N"],
+                                       ours_wall_N=o["wall_force_N"], weight_N=o["weight_N"],
+                                       rel_diff=o["base_force_N"] / lr["base_force_N"] - 1.0))
+            print("  check", extra["check"][-1], flush=True)
+    if a.first_step:
+        extra["first_step"] = []
+        n = ns[min(1, len(ns) - 1)]
+        for p in precs:
+            cache = tempfile.mkdtemp(prefix="ticache_cold_")
+            env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=cache)
+            base = ["ours", "--n", str(n), "--packing", "loose", "--steps", "1", "--lmp-root", "",
+                    "--threads", str(a.threads), "--arch", a.arch, "--mode", "first", "--precision", p]
+            cold = spawn(base, env=env)
+            warm = spawn(base, env=env)
+            extra["first_step"].append(dict(n=n, precision=p, init_s=cold["init_s"], cold_s=cold["first_step_s"],
+                                            warm_s=warm["first_step_s"], warm_init_s=warm["init_s"]))
+            print("  first step", extra["first_step"][-1], flush=True)
+    if a.breakdown:
+        extra["breakdown"] = []
+        for n in ns:
+            for p in precs:
+                base = ["ours", "--n", str(n), "--packing", "dense", "--steps", str(DEFAULT_STEPS.get(n, 20)),
+                        "--lmp-root", root, "--threads", str(a.threads), "--arch", a.arch, "--mode", "breakdown",
+                        "--precision", p]
+                o = spawn(base)
+                extra["breakdown"].append(dict(n=n, precision=p, **o["breakdown_ms"]))
+                print("  breakdown", extra["breakdown"][-1], flush=True)
+    table = markdown(rows, precs, lmp)
+    print(table)
+    if a.markdown:
+        a.markdown.write_text(table + "\n")
+    if a.json:
+        a.json.write_text(json.dumps(dict(machine=dict(nproc=os.cpu_count(), cpu=cpu_model()), rows=rows,
+                                          runs=runs, **extra), indent=1, default=str))
+
+
+def cpu_model() -> str:
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                return ln.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
+def markdown(rows, precs, lmp) -> str:
+    h = "| N | packing | " + " | ".join(f"ours {p} [grain-steps/s]" for p in precs)
+    h += (" | LAMMPS best [grain-steps/s] | " + " | ".join(f"ratio {p}" for p in precs)) if lmp else ""
+    h += " | " + " | ".join(f"ours {p} peak RSS / N [B]" for p in precs) + (" | LAMMPS peak RSS / N [B]" if lmp else "")
+    cols = h.count("|")
+    out = [h + " |", "|" + "---|" * cols]
+    for r in rows:
+        c = [f"{r['n']}", r["packing"]] + [f"{r[f'ours_{p}']:.3g}" for p in precs]
+        if lmp:
+            c += [f"{r['lammps_best']:.3g} ({r['lammps_best_ranks'].replace('lammps_r', '')} rank)"]
+            c += [fmt(r[f"ratio_{p}"]) for p in precs]
+        c += [f"{r[f'ours_{p}_B_per_grain']:.0f}" for p in precs]
+        if lmp:
+            c += [f"{r.get('lammps_B_per_grain', float('nan')):.0f}"]
+        out.append("| " + " | ".join(c) + " |")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,34 @@
+"""Plot grain-steps/s against N from bench_throughput.py JSON files (needs matplotlib; not a project dependency).
+
+Usage: python benchmarks/plot_throughput.py OUT.png RESULT.json [RESULT.json ...]
+"""
+import json
+import sys
+from collections import defaultdict
+
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+out, files = sys.argv[1], sys.argv[2:]
+series = defaultdict(dict)
+for f in files:
+    d = json.load(open(f))
+    lmp = any(r["code"] == "lammps" for r in d["runs"])
+    for r in d["runs"]:
+        pk = r["packing"]
+        if r["code"] == "ours":
+            label = f"ours {r['precision']} ({r['threads']} thr), {pk}" + ("" if lmp or pk == "loose" else " lattice")
+        else:
+            label = f"LAMMPS {r['ranks']} rank, {pk}"
+        series[label][r["n"]] = max(series[label].get(r["n"], 0.0), r["grain_steps_per_s"])
+fig, ax = plt.subplots(figsize=(7, 4.5))
+for label in sorted(series):
+    pts = sorted(series[label].items())
+    ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if "LAMMPS" in label else "s--", label=label)
+ax.set_xscale("log"); ax.set_yscale("log")
+ax.set_xlabel("grains N"); ax.set_ylabel("grain-steps / s")
+ax.set_title("taichi_silo vs LAMMPS, 2-core CPU (shared, noisy)")
+ax.grid(True, which="both", alpha=0.3); ax.legend(fontsize=7)
+fig.tight_layout(); fig.savefig(out, dpi=110)
+print(out)
