@@ -8,6 +8,7 @@ Nothing else in the package imports-and-initialises Taichi.
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from dataclasses import dataclass
 
@@ -26,6 +27,19 @@ class RuntimeInfo:
     cpu_threads: int
 
 
+_PROBE = ("import sys, taichi as ti; ti.init(arch=ti.gpu, log_level=ti.ERROR); "
+          "sys.exit(0 if ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64) else 3)")
+
+
+def gpu_available() -> bool:
+    """Whether Taichi finds a GPU backend, probed in a subprocess: on some CPU-only machines ``ti.init(ti.gpu)``
+    crashes the interpreter (a segmentation fault) instead of falling back."""
+    try:
+        return subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, timeout=120).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
 def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: bool = True,
          cpu_threads: int | None = None) -> RuntimeInfo:
     """Initialise Taichi.  ``arch`` is ``cpu`` or ``gpu``, ``precision`` is ``f32`` or ``f64``."""
@@ -37,8 +51,9 @@ def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: 
     kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug,
                   log_level=ti.WARN if quiet else ti.INFO, offline_cache=True)
     threads = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0")) or (os.cpu_count() or 1)
-    ti_arch = ti.cpu if arch == "cpu" else ti.gpu
-    if arch == "cpu":
+    want_gpu = arch == "gpu" and gpu_available()
+    ti_arch = ti.gpu if want_gpu else ti.cpu
+    if not want_gpu:
         kwargs["cpu_max_num_threads"] = threads
     ti.init(arch=ti_arch, **kwargs)
     got = ti.lang.impl.current_cfg().arch
