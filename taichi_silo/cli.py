@@ -83,6 +83,59 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
+def _add_set(parser):
+    parser.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE", dest="overrides",
+                        help="override a scene key for this run (repeatable), e.g. --set time.dt=5e-6 "
+                             "--set fill.base_reading=mobilised --set materials.soybean.friction=0.3; the "
+                             "summary's provenance holds the effective scene")
+
+
+def scene_overrides(items) -> dict:
+    from .scene import parse_override
+    return dict(parse_override(i) for i in items or [])
+
+
+def _add_studies(sub):
+    import importlib
+    from .study import STUDIES
+    st = sub.add_parser("study", help="a study: many scene runs, resumable, in parallel on the local cores or on "
+                        "a Dask cluster (accuracy, janssen)")
+    ss = st.add_subparsers(dest="study", required=True, parser_class=_Parser)
+    for name, modname in STUDIES.items():
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as err:
+            if err.name != modname:
+                raise
+            continue
+        sp = ss.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(sp)
+        sp.add_argument("--out", type=Path, default=None,
+                        help=f"study folder (default out/study_{name}/); a second call with the same folder "
+                             "resumes: finished runs are not run again")
+        sp.add_argument("--jobs", type=_positive_int, default=None,
+                        help="runs at a time on this machine (default: one per core)")
+        sp.add_argument("--threads", type=_positive_int, default=None,
+                        help="CPU threads per run (default: cores / jobs)")
+        sp.add_argument("--scheduler", default=None, metavar="HOST:PORT",
+                        help="send the runs to this Dask distributed scheduler instead, one run per task "
+                             "(needs `pip install distributed` here and taichi_silo on the workers)")
+        sp.set_defaults(study_run=mod.run)
+
+
+def cmd_study(args) -> int:
+    from .study.runner import StudyInterrupted
+    if args.out is not None:
+        _prepare_out(args.out)
+    try:
+        return args.study_run(args)
+    except StudyInterrupted as err:
+        print(f"taichi_silo: {err}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except RuntimeError as err:
+        raise UsageError(str(err)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m taichi_silo", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -104,9 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "rerun's own --connect takes it, default rerun+http://127.0.0.1:9876/proxy")
     s.add_argument("--quiet", action="store_true", help="no progress display")
     s.add_argument("--threads", type=_positive_int, default=None, help="CPU threads (default: all cores)")
+    _add_set(s)
+    _add_studies(sub)
     sub.add_parser("list", help="list the scenes, one line each")
     c = sub.add_parser("check", help="print a scene's time-step limits and contact resolution, without running")
     c.add_argument("scene")
+    _add_set(c)
     sub.add_parser("keys", help="print every scene key with its unit and default (the docs/scenes.md table)")
     i = sub.add_parser("inspect", help="read a recording (.rrd) back without a viewer or server: print its "
                        "scene, provenance, M_a(M_t) table and Janssen fit (a run cut short too)")
@@ -136,7 +192,7 @@ def cmd_check(args) -> int:
     from .guards import timestep_report, MIN_RESOLUTION
     from .model import Model
     path = resolve_scene(args.scene)
-    scene = load_scene(path)
+    scene = load_scene(path, scene_overrides(args.overrides))
     model = Model.from_scene(scene)
     r = timestep_report(model, scene.time.dt)
     print(f"scene {scene.name} ({path}): {scene.grain_count} grains of {scene.d_mean * 1e3:.2f} mm")
@@ -165,7 +221,7 @@ def cmd_scene(args) -> int:
     from .guards import StepTooLarge, check_timestep
     from .model import Model
     path = resolve_scene(args.scene)
-    scene = load_scene(path)
+    scene = load_scene(path, scene_overrides(args.overrides))
     out = _prepare_out(args.out or Path("out") / scene.name)
     model = Model.from_scene(scene, args.seed)
     try:
@@ -247,7 +303,7 @@ def main(argv=None) -> int:
         if args.cmd == "inspect":
             from .inspect_rrd import cmd_inspect
             return cmd_inspect(args)
-        return {"scene": cmd_scene, "list": cmd_list, "check": cmd_check, "keys": cmd_keys}[args.cmd](args)
+        return {"scene": cmd_scene, "study": cmd_study, "list": cmd_list, "check": cmd_check, "keys": cmd_keys}[args.cmd](args)
     except (SceneError, UsageError) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_USAGE

@@ -48,6 +48,10 @@ def _poisson(v):
     return -1 < v < 0.5, "must be in (-1, 0.5)"
 
 
+def _skin(v):
+    return 0 <= v <= 1, "must be in [0, 1] (a fraction of the largest grain diameter)"
+
+
 def key(default=REQUIRED, unit="", doc="", check=None, choices=None, kind=None):
     """A schema entry: a dataclass field whose metadata says how to validate and document it."""
     md = {"unit": unit, "doc": doc, "check": check, "choices": choices, "kind": kind}
@@ -120,6 +124,11 @@ class Contact:
                            "tangential periods of a sphere; the LAMMPS default)", check=_positive)
     tangential_damping_ratio: float = key(0.5, doc="tangential dashpot eta_t / eta_n (LAMMPS default 0.5)",
                                           check=_nonneg)
+    neighbour_skin: float = key(0.1, unit="d_max", doc="Verlet-list skin as a fraction of the largest grain "
+                                "diameter: each grain lists the grains within r_i + r_j + skin, and the list is "
+                                "rebuilt when any grain has moved skin/2 since the last build, so the skin trades "
+                                "cost only, never accuracy (0 = rebuild whenever a grain moves; "
+                                "docs/performance.md)", check=_skin)
 
 
 @dataclass(frozen=True)
@@ -299,12 +308,20 @@ def _build(cls, data: Any, file: str, where: str):
     return cls(**values)
 
 
-def parse_scene(text: str, file: str = "<scene>") -> Scene:
-    """Parse and validate scene TOML text; ``file`` names it in error messages."""
+def parse_scene(text: str, file: str = "<scene>", overrides: dict | None = None) -> Scene:
+    """Parse and validate scene TOML text; ``file`` names it in error messages.
+
+    ``overrides`` maps dotted keys to values (``{"time.dt": 5e-6, "materials.soybean.friction": 0.3}``), applied
+    on top of the file before validation; the scene's ``text`` is then the effective scene as run (TOML), so a
+    run's provenance always holds what was simulated."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"{file}: TOML syntax error: {err}") from None
+    if overrides:
+        data = apply_overrides(data, overrides, file)
+        text = (f"# effective scene: {file} with " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in overrides.items())
+                + "\n" + dump_toml(data))
     valid = list(TABLES) + ["materials", "pairs"]
     for name in data:
         if name not in valid:
@@ -334,7 +351,7 @@ def parse_scene(text: str, file: str = "<scene>") -> Scene:
     return scene
 
 
-def load_scene(path: str | Path) -> Scene:
+def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
     p = Path(path)
     try:
         text = p.read_text()
@@ -342,7 +359,72 @@ def load_scene(path: str | Path) -> Scene:
         raise SceneError(f"{p}: scene file not found") from None
     except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
         raise SceneError(f"{p}: cannot read the scene file ({err.__class__.__name__})") from None
-    return parse_scene(text, str(p))
+    return parse_scene(text, str(p), overrides)
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``"time.dt=5e-6"`` -> ``("time.dt", 5e-06)``: the value is read as a TOML value (number, bool, string,
+    array), a bare word as a string (``contact.law=hertz``)."""
+    k, sep, raw = item.partition("=")
+    k = k.strip()
+    if not sep or not k or "." not in k or any(not part for part in k.split(".")):
+        raise SceneError(f"--set {item!r}: expected TABLE.KEY=VALUE, e.g. --set time.dt=5e-6 or "
+                         f"--set materials.soybean.friction=0.3")
+    raw = raw.strip()
+    try:
+        v = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        v = raw
+    return k, v
+
+
+def apply_overrides(data: dict, overrides: dict, file: str) -> dict:
+    """A deep copy of the parsed TOML ``data`` with each dotted key set; the tables along the path must exist
+    or be known table names (validation of the key and value follows in ``parse_scene``)."""
+    import copy
+    out = copy.deepcopy(data)
+    for dotted, v in overrides.items():
+        *path, last = dotted.split(".")
+        node = out
+        for i, part in enumerate(path):
+            if part not in node:
+                top = path[0]
+                if i == 0 and top not in list(TABLES) + ["materials", "pairs"]:
+                    raise _unknown(file, f"--set {dotted}", top, list(TABLES) + ["materials", "pairs"])
+                if i == 1 and top == "materials":
+                    raise _unknown(file, f"--set {dotted}", part, list(out.get("materials", {})))
+                node[part] = {}
+            node = node[part]
+            if not isinstance(node, dict):
+                raise SceneError(f"{file}: --set {dotted}: {'.'.join(path[:i + 1])} is not a table")
+        node[last] = v
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return str(v)
+
+
+def dump_toml(data: dict, prefix: str = "") -> str:
+    """TOML text of nested dicts of scalars (the scene format); ``tomllib.loads(dump_toml(d)) == d``."""
+    lines, tables = [], []
+    for k, v in data.items():
+        (tables if isinstance(v, dict) else lines).append((k, v))
+    out = [f"{k} = {_toml_value(v)}" for k, v in lines]
+    for k, v in tables:
+        name = f"{prefix}.{k}" if prefix else k
+        body = dump_toml(v, name)
+        has_scalars = any(not isinstance(x, dict) for x in v.values())
+        out.append(("\n" if out else "") + (f"[{name}]\n" if has_scalars or not v else "") + body.rstrip("\n"))
+    return "\n".join(out) + "\n"
 
 
 def _check_pair(file: str, name: str, pair: Pair):

@@ -1,0 +1,6 @@
+"""Studies: many scene runs (``python -m taichi_silo study NAME``), resumable and parallel (runner.py).
+
+Each study module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> exit code``; the CLI
+adds the options every study has: ``--out``, ``--jobs``, ``--threads``, ``--scheduler``.
+"""
+STUDIES = {"accuracy": "taichi_silo.study.accuracy", "janssen": "taichi_silo.study.janssen"}
