@@ -349,15 +349,19 @@ def plots(root: Path, ens_by: dict, expo, pour, done):
     mats = sorted({row["material"] for row, _ in ens_by.values()})
     if ens_by:
         fig, axes = plt.subplots(1, max(len(mats), 1), figsize=(5.5 * max(len(mats), 1), 4.5), squeeze=False)
+        names = sorted({n for n, _ in ens_by}, key=lambda n: next(r["D_m"] for (m, _), (r, _) in ens_by.items()
+                                                                   if m == n))
+        colour = {n: f"C{i % 10}" for i, n in enumerate(names)}
         for ax, mat in zip(axes[0], mats):
             for (name, rd), (row, ens) in sorted(ens_by.items(), key=lambda kv: kv[1][0]["D_m"]):
                 if row["material"] != mat:
                     continue
                 ls = "-" if rd == "as_poured" else "--"
-                mt = ens["m_t"] * 1e3
-                line, = ax.plot(mt, ens["m_a_mean"] * 1e3, ls, marker="o", ms=3,
-                                label=f"{name} {rd} (M_sat {row['m_sat_kg'] * 1e3:.0f} g)")
-                ax.fill_between(mt, ens["m_a_min"] * 1e3, ens["m_a_max"] * 1e3, color=line.get_color(), alpha=0.15)
+                mt = np.concatenate([[0.0], ens["m_t"] * 1e3])
+                line, = ax.plot(mt, np.concatenate([[0.0], ens["m_a_mean"] * 1e3]), ls, marker="o", ms=3,
+                                color=colour[name], label=f"{name} {rd} (M_sat {row['m_sat_kg'] * 1e3:.0f} g)")
+                ax.fill_between(mt, np.concatenate([[0.0], ens["m_a_min"] * 1e3]),
+                                np.concatenate([[0.0], ens["m_a_max"] * 1e3]), color=line.get_color(), alpha=0.15)
                 x = np.linspace(0, mt[-1], 100)
                 ax.plot(x, row["m_sat_kg"] * 1e3 * -np.expm1(-x / (row["m_sat_kg"] * 1e3)), ":",
                         color=line.get_color(), lw=1)
