@@ -13,8 +13,11 @@ What it measures (docs/performance.md has the results and the exact commands):
                   same, now filled, cache ("warm"); import + ti.init reported apart.
   physics check   (``--check``) base-plate force of both codes on the same settled packing, averaged over
                   the last half of ``--check-steps`` steps, so that speed is compared at equal physics.
-  breakdown       (``--breakdown``) our per-step time split into binning / forces / integration / launch,
-                  timed with kernels of this file that call the engine's own ti.funcs one at a time.
+  breakdown       (``--breakdown``) our per-step time split into list rebuild (binning + Verlet list) / the
+                  step without a rebuild / forces / integration / launch, timed with kernels of this file
+                  that call the engine's own ti.funcs one at a time; list length, contacts and the rebuild
+                  interval of the measured block.
+  skin            ``--skin F`` sets [contact] neighbour_skin (fraction of d); the default is the scene's.
 
 Identical initial states: "dense" = LAMMPS's settled packing (lammps_ref settles it from a 50 % lattice,
 E_kin/E_pot < 1e-5 or SETTLE_MAX steps, and writes ``data_file``); ours reads x, v, omega from that file
@@ -75,6 +78,7 @@ friction = 0.3
 [contact]
 law = "linear"
 stiffness_rule = "E_d"
+{skin_line}
 [time]
 dt = 1.0e-5
 [fill]
@@ -154,7 +158,8 @@ def worker_ours(a) -> dict:
     rss_init = rss_kb()
     n = a.n
     D, H = SIZES[n]
-    scene = parse_scene(SCENE.format(D=D, H=H, n=n, E=E_YOUNG), "bench.toml")
+    skin_line = f"neighbour_skin = {a.skin}" if a.skin is not None else ""
+    scene = parse_scene(SCENE.format(D=D, H=H, n=n, E=E_YOUNG, skin_line=skin_line), "bench.toml")
     model = Model.from_scene(scene, 1)
     x, v, w, src = initial_state(n, a.packing, Path(a.lmp_root) if a.lmp_root else None)
     t1 = time.perf_counter()
@@ -173,11 +178,17 @@ def worker_ours(a) -> dict:
     warm = max(2, a.steps // 10)
     eng.step(n, dt, warm)
     ti.sync()
+    nb0 = eng.neighbour_stats()["neighbour_rebuilds"] if hasattr(eng, "neighbour_stats") else 0
     t2 = time.perf_counter()
     eng.step(n, dt, a.steps)
     ti.sync()
     el = time.perf_counter() - t2
     out.update(steps=a.steps, loop_s=el, grain_steps_per_s=n * a.steps / el)
+    if hasattr(eng, "neighbour_stats"):
+        st = eng.neighbour_stats()
+        out.update(skin=st["neighbour_skin"], rebuilds=st["neighbour_rebuilds"] - nb0,
+                   neighbour_capacity=st["neighbour_capacity"], neighbour_needed=st["neighbour_needed"],
+                   list_per_grain=float(eng.nl.count.to_numpy()[:n].mean()))
     if a.mode == "check":  # base-plate force averaged over the last half of check_steps (samples every 10)
         done, fb, fw = 0, [], []
         while done < a.check_steps:
@@ -192,13 +203,18 @@ def worker_ours(a) -> dict:
         out["breakdown_ms"] = breakdown(ti, eng, n, dt, max(5, a.steps // 2))
     diag = eng.diagnostics(n)
     out.update(nonfinite=diag["nonfinite"], outside=diag["outside"], slot_overflow=diag["slot_overflow"],
+               neighbour_overflow=diag.get("neighbour_overflow", 0),
                max_overlap_ratio=diag["max_overlap_ratio"], rss_kb=rss_kb(), rss_init_kb=rss_init)
     return out
 
 
 def breakdown(ti, eng, n, dt, reps) -> dict:
     """Per-step ms of the engine's pieces, each in a kernel of its own (the engine fuses them in one)."""
-    nz = eng.nz
+    nz, nzo = eng.nz, eng.nz_order
+
+    @ti.kernel
+    def k_update(n: ti.i32, nz: ti.i32):       # the list update: a full rebuild if requested, else nothing
+        eng.nl.update(eng.x, eng.radius, n, nz, eng.order_grid, eng.order_cell, nzo, eng.ordered)
 
     @ti.kernel
     def k_bin(n: ti.i32, nz: ti.i32):
@@ -210,58 +226,58 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_integrate(n: ti.i32, dt: float):
-        eng._integrate(n, dt)
-
-    @ti.kernel
-    def k_count(n: ti.i32, nz: ti.i32):  # the binning's first loop alone, serial as in the engine
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            c = eng.grid.cell_index(eng.grid.cell_coords_clamped(eng.x[i], nz))
-            eng.grid.cell_of[i] = c
+        eng._integrate(n, dt, nzo)
 
     touch = ti.field(ti.i32, n)
 
     @ti.kernel
-    def k_scan(n: ti.i32, nz: ti.i32):  # the force loop's neighbour scan alone: candidates, distance test
+    def k_contacts(n: ti.i32):  # touching pairs per grain, from the list
         for i in range(n):
             xi = eng.x[i]
             ri = eng.radius[i]
             cnt = 0
-            c = eng.grid.cell_coords_clamped(xi, nz)
-            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
-                lo, hi = eng.grid.row_range(c, dy, dz, nz)
-                for kk in range(lo, hi):
-                    j = eng.grid.sorted_id[kk]
-                    if j != i:
-                        d = xi - eng.x[j]
-                        rs = ri + eng.radius[j]
-                        if d.dot(d) < rs * rs:
-                            cnt += 1
+            for kk in range(eng.nl.count[i]):
+                j = eng.nl.nbr[i, kk]
+                d = xi - eng.x[j]
+                rs = ri + eng.radius[j]
+                if d.dot(d) < rs * rs:
+                    cnt += 1
             touch[i] = cnt
 
     @ti.kernel
     def k_empty():
         pass
 
-    def timed(f, *args):
+    def timed(f, *args, before=None):
+        if before:
+            before()
         f(*args); ti.sync()
         t = time.perf_counter()
         for _ in range(reps):
+            if before:
+                before()
             f(*args)
         ti.sync()
         return 1e3 * (time.perf_counter() - t) / reps
 
-    res = dict(step=timed(eng.step, n, dt, 1), binning=timed(k_bin, n, nz),
-               bin_cell_index_only=timed(k_count, n, nz), forces=timed(k_forces, n, dt, nz),
-               integrate=timed(k_integrate, n, dt), scan_only=timed(k_scan, n, nz),
-               empty_launch=timed(k_empty))
+    b0 = eng.neighbour_stats()["neighbour_rebuilds"]
+    res = dict(step=timed(eng.step, n, dt, 1))
+    res["rebuild_interval"] = (reps + 1) / max(1, eng.neighbour_stats()["neighbour_rebuilds"] - b0)
+    res.update(rebuild=timed(k_update, n, nz, before=eng.nl.request), no_rebuild=timed(k_update, n, nz),
+               binning=timed(k_bin, n, nz), forces=timed(k_forces, n, dt, nz),
+               integrate=timed(k_integrate, n, dt), empty_launch=timed(k_empty))
+    eng.nl.request()
+    k_update(n, nz)
+    k_contacts(n)
     res["contacts_per_grain"] = float(touch.to_numpy().mean())
+    res["list_per_grain"] = float(eng.nl.count.to_numpy()[:n].mean())
+    res["skin"] = eng.nl.skin
     st, sid = eng.grid.neighbours_numpy()
     cells = eng.grid.dims[0] * eng.grid.dims[1] * nz
     occ = np.diff(st[:cells + 1])
     res["cells"] = int(cells)
     res["grains_per_occupied_cell"] = float(occ[occ > 0].mean()) if (occ > 0).any() else 0.0
-    res["candidates_per_grain"] = float(27 * res["grains_per_occupied_cell"])
+    res["candidates_per_grain_at_build"] = float(27 * res["grains_per_occupied_cell"])
     return res
 
 
@@ -311,6 +327,7 @@ def main(argv=None):
     ap.add_argument("--check-steps", type=int, default=4000)
     ap.add_argument("--first-step", action="store_true", help="time to first step, cold and warm cache")
     ap.add_argument("--breakdown", action="store_true", help="per-step time split of our engine")
+    ap.add_argument("--skin", type=float, default=None, help="[contact] neighbour_skin for our runs")
     ap.add_argument("--lmp-root", default=str(Path(tempfile.gettempdir()) / "bench_lmp"))
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--markdown", type=Path, default=None)
@@ -334,12 +351,13 @@ def main(argv=None):
     lmp = not a.no_lammps
     root = a.lmp_root if lmp else ""
     rows, runs = [], []
+    skin_arg = ["--skin", str(a.skin)] if a.skin is not None else []
     print(f"machine: {os.cpu_count()} CPUs, {cpu_model()}", flush=True)
     for n in ns:
         steps = a.steps or DEFAULT_STEPS.get(n, 20)
         for pk in packings:
             base = ["--n", str(n), "--packing", pk, "--steps", str(steps), "--lmp-root", root,
-                    "--threads", str(a.threads), "--arch", a.arch]
+                    "--threads", str(a.threads), "--arch", a.arch] + skin_arg
             if lmp and pk == "dense":  # make sure the settled packing exists before anything is timed
                 initial_state(n, pk, Path(root))
             res = {}
@@ -358,8 +376,10 @@ def main(argv=None):
                     r = spawn(["ours"] + base + ["--precision", arg])
                     res[f"ours_{arg}"] = r
                 runs.append(r)
+                nb = (f", {r['rebuilds']} list rebuilds, {r['list_per_grain']:.1f} listed/grain"
+                      if "rebuilds" in r else "")
                 print(f"  {code:6s} {arg!s:3s} n={n:7d} {pk:5s}: {r['grain_steps_per_s']:.3e} grain-steps/s, "
-                      f"peak RSS {r['rss_kb'] / 1024:.0f} MB", flush=True)
+                      f"peak RSS {r['rss_kb'] / 1024:.0f} MB{nb}", flush=True)
             best = max((res[k]["grain_steps_per_s"] for k in res if k.startswith("lammps")), default=None)
             best_r = max((k for k in res if k.startswith("lammps")), key=lambda k: res[k]["grain_steps_per_s"],
                          default=None)
@@ -367,6 +387,9 @@ def main(argv=None):
             for p in precs:
                 o = res[f"ours_{p}"]
                 row[f"ours_{p}"] = o["grain_steps_per_s"]
+                if o.get("rebuilds"):
+                    row[f"ours_{p}_steps_per_rebuild"] = o["steps"] / o["rebuilds"]
+                    row[f"ours_{p}_listed_per_grain"] = o["list_per_grain"]
                 row[f"ours_{p}_B_per_grain"] = o["rss_kb"] * 1024 / n
                 row[f"ours_{p}_marginal_B_per_grain"] = (o["rss_kb"] - o["rss_init_kb"]) * 1024 / n
                 row[f"ratio_{p}"] = o["grain_steps_per_s"] / best if best else None
@@ -382,7 +405,7 @@ def main(argv=None):
         extra["check"] = []
         for n in ns[:2]:
             base = ["--n", str(n), "--packing", "dense", "--steps", "10", "--lmp-root", root, "--threads",
-                    str(a.threads), "--mode", "check", "--check-steps", str(a.check_steps)]
+                    str(a.threads), "--mode", "check", "--check-steps", str(a.check_steps)] + skin_arg
             lr = spawn(["lammps"] + base + ["--rank-count", "2"])
             o = spawn(["ours"] + base + ["--precision", "f64"])
             extra["check"].append(dict(n=n, steps=a.check_steps, lammps_base_N=lr["base_force_N"],
@@ -397,7 +420,7 @@ def main(argv=None):
             cache = tempfile.mkdtemp(prefix="ticache_cold_")
             env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=cache)
             base = ["ours", "--n", str(n), "--packing", "loose", "--steps", "1", "--lmp-root", "",
-                    "--threads", str(a.threads), "--arch", a.arch, "--mode", "first", "--precision", p]
+                    "--threads", str(a.threads), "--arch", a.arch, "--mode", "first", "--precision", p] + skin_arg
             cold = spawn(base, env=env)
             warm = spawn(base, env=env)
             extra["first_step"].append(dict(n=n, precision=p, init_s=cold["init_s"], cold_s=cold["first_step_s"],
@@ -409,7 +432,7 @@ def main(argv=None):
             for p in precs:
                 base = ["ours", "--n", str(n), "--packing", "dense", "--steps", str(DEFAULT_STEPS.get(n, 20)),
                         "--lmp-root", root, "--threads", str(a.threads), "--arch", a.arch, "--mode", "breakdown",
-                        "--precision", p]
+                        "--precision", p] + skin_arg
                 o = spawn(base)
                 extra["breakdown"].append(dict(n=n, precision=p, **o["breakdown_ms"]))
                 print("  breakdown", extra["breakdown"][-1], flush=True)
@@ -436,6 +459,7 @@ def markdown(rows, precs, lmp) -> str:
     h = "| N | packing | " + " | ".join(f"ours {p} [grain-steps/s]" for p in precs)
     h += (" | LAMMPS best [grain-steps/s] | " + " | ".join(f"ratio {p}" for p in precs)) if lmp else ""
     h += " | " + " | ".join(f"ours {p} peak RSS / N [B]" for p in precs) + (" | LAMMPS peak RSS / N [B]" if lmp else "")
+    h += f" | steps per list rebuild ({precs[0]})"
     cols = h.count("|")
     out = [h + " |", "|" + "---|" * cols]
     for r in rows:
@@ -446,6 +470,7 @@ def markdown(rows, precs, lmp) -> str:
         c += [f"{r[f'ours_{p}_B_per_grain']:.0f}" for p in precs]
         if lmp:
             c += [f"{r.get('lammps_B_per_grain', float('nan')):.0f}"]
+        c += [fmt(r.get(f"ours_{precs[0]}_steps_per_rebuild"), 1)]
         out.append("| " + " | ".join(c) + " |")
     return "\n".join(out)
 

@@ -4,15 +4,20 @@ Contract
 - ``Engine(model)`` allocates the per-grain state (SoA fields) for ``model.capacity`` grains; only the first
   ``n_active`` grains take part in a step.  Rotation fields and tangential-history slots exist only when the
   scene's effects need them.
-- ``step(n_active, dt, steps)`` advances ``steps`` times, each: bin grains into the uniform grid (counting
-  sort: count, serial scan, serial scatter, so ids in a cell are in ascending order and every run is
-  reproducible), gather forces (each grain sums its own contacts: no atomics), integrate with semi-implicit
-  (symplectic) Euler: v += a dt, then x += v dt, then omega += alpha dt.
+- ``step(n_active, dt, steps)`` advances ``steps`` times, each: rebuild the Verlet list if some grain has
+  moved more than skin/2 since its last build (taichi_silo/neighbours.py: grid binning by counting sort with
+  serial scan and scatter, ids ascending in a cell, so every run is reproducible), gather forces over the
+  list (each grain sums its own contacts: no atomics), integrate with semi-implicit (symplectic) Euler:
+  v += a dt, then x += v dt, then omega += alpha dt.
+- Positions ``x`` are f64 in both precisions; everything else (velocities, forces, springs, parameters) is in
+  the working precision.  Relative vectors (grain to grain, grain to wall) are formed in f64 and then cast,
+  so f32 resolves a contact's overlap as well far from the origin as near it.
 - Walls exert forces through the same contact law: the cylinder's inner surface and the base plate.  Each
   grain stores the vertical force the base and the wall exert on it; ``wall_forces()`` sums them in f64 in a
   serial loop (reproducible).
-- Overflow of the tangential-history slots raises a flag that ``diagnostics()`` reports; nothing is dropped
-  silently.
+- Overflow of the tangential-history slots or of the Verlet list raises a flag that ``diagnostics()``
+  reports (the guards stop the run); nothing is dropped silently.  ``diagnostics()`` also reports the list
+  rebuilds so far and the mean interval between them.
 
 Contact laws (taichi_silo/contact.py, PHYSICS.md section 3): ``[contact] law`` picks linear spring-dashpot or
 Hertz-Mindlin with Tsuji damping at compile time; both share the Cundall-Strack tangential history (rotated
@@ -28,6 +33,7 @@ import taichi as ti
 from .contact import hertz_force, linear_force, rolling_torque
 from .grid import Grid
 from .model import PAIRS, Model
+from .neighbours import S_BUILDS, S_LAST_MAX, S_MAX, S_OVERFLOW, VerletList
 
 # indices into the parameter field
 P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP, P_GX, P_GY, P_CAP, P_DRAG = range(12)
@@ -54,9 +60,11 @@ def contact_force(n, delta, v_c, m_eff, k_n, zeta, kt_ratio, etat_ratio, mu, s, 
 
 @ti.data_oriented
 class Engine:
-    def __init__(self, model: Model, sensors: bool = True):
+    def __init__(self, model: Model, sensors: bool = True, ordered_sums: bool = True):
         """``sensors``: keep the per-grain vertical base and wall forces that ``wall_forces()`` sums (the
-        fill protocol needs them; a benchmark or a test may leave them out)."""
+        fill protocol needs them; a benchmark or a test may leave them out).  ``ordered_sums``: sum each
+        grain's contact forces in cell order, so that results do not depend on the skin or on when the list
+        was rebuilt (off: in list order, equal to round-off; benchmarks measure the difference)."""
         self.model = model
         fx = model.scene.effects
         # compile-time switches (read with ti.static; frozen at the first compile of this engine's kernels)
@@ -73,10 +81,11 @@ class Engine:
         self.drag = fx.air_drag > 0
         self.tilted = tuple(model.gravity_dir) != (0.0, 0.0, -1.0)
         self.sensors = bool(sensors)
+        self.ordered = bool(ordered_sums)
         n = model.capacity
         self.capacity = n
         self.slots = model.slots
-        self.x = ti.Vector.field(3, float, n)
+        self.x = ti.Vector.field(3, ti.f64, n)      # f64 in both precisions (module docstring)
         self.v = ti.Vector.field(3, float, n)
         self.f = ti.Vector.field(3, float, n)
         self.radius = ti.field(float, n)
@@ -104,8 +113,16 @@ class Engine:
         self.diag = ti.field(ti.f64, D_COUNT)
         self.sums = ti.field(ti.f64, 4)
         self.overflow = ti.field(ti.i32, ())
+        self.pos64 = ti.field(ti.f64, 3)           # tube radius, base z, tube top: compared with x in f64
         self.grid = Grid(n, model.dims, model.cell, model.origin)
+        self.nl = VerletList(n, model.neighbours, model.skin, self.grid)
+        # the grid of the pre-list engine (cells >= d_max): contact forces are summed in its cell order
+        self.order_grid = Grid(0, model.order_dims, model.order_cell, model.origin, geometry_only=True)
+        self.order_cell = ti.field(ti.i32, n)
         self.nz = model.dims[2]
+        self.nz_order = model.order_dims[2]
+        self._list_n = -1            # active count of the last step (a new count forces a list rebuild)
+        self.steps_done = 0
         self._upload(model)
 
     def _upload(self, m: Model):
@@ -127,6 +144,7 @@ class Engine:
             par[P_ESTAR + k] = m.e_star[name]
             par[P_GSTAR + k] = m.g_star[name]
         self.par.from_numpy(par.astype(self.par.to_numpy().dtype))
+        self.pos64.from_numpy(np.array([par[P_R], par[P_ZB], par[P_TOP]], dtype=np.float64))
         self.radius.from_numpy(m.radius.astype(self.radius.to_numpy().dtype))
         self.mass.from_numpy(m.mass.astype(self.mass.to_numpy().dtype))
         if self.rotation:
@@ -136,17 +154,19 @@ class Engine:
     # ------------------------------------------------------------------ host API
     def set_base_z(self, z: float):
         self.par[P_ZB] = z
+        self.pos64[1] = z
 
     def insert(self, start, pos, vel):
         """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities."""
         self._insert(start, len(pos), np.ascontiguousarray(pos, dtype=np.float64),
                      np.ascontiguousarray(vel, dtype=np.float64))
+        self.nl.request()
 
     @ti.kernel
     def _insert(self, start: ti.i32, count: ti.i32, pos: ti.types.ndarray(), vel: ti.types.ndarray()):
         for k in range(count):
             i = start + k
-            self.x[i] = ti.Vector([pos[k, 0], pos[k, 1], pos[k, 2]], dt=float)
+            self.x[i] = ti.Vector([pos[k, 0], pos[k, 1], pos[k, 2]], dt=ti.f64)
             self.v[i] = ti.Vector([vel[k, 0], vel[k, 1], vel[k, 2]], dt=float)
             if ti.static(self.rotation):
                 self.w[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
@@ -168,12 +188,29 @@ class Engine:
 
     def set_active_height(self, z_top: float):
         """Grains are expected below z_top: the grid is built over the cell layers up to there only."""
-        self.nz = self.grid.layers_below(z_top)
+        nz, nz_order = self.grid.layers_below(z_top), self.order_grid.layers_below(z_top)
+        if nz_order != self.nz_order:
+            self.nl.request()       # the order cells (the order of force sums) follow the new layer count
+        self.nz, self.nz_order = nz, nz_order
 
     def step(self, n_active: int, dt: float, steps: int = 1):
-        nz = self.nz
+        nz, nzo = self.nz, self.nz_order
+        if n_active != self._list_n:
+            self.nl.request()
+            self._list_n = n_active
         for _ in range(steps):
-            self._step(n_active, dt, nz)
+            self._step(n_active, dt, nz, nzo)
+        self.steps_done += steps
+
+    def rebuild_neighbours(self):
+        """Rebuild the Verlet list at the next step whatever the grains' motion (tests)."""
+        self.nl.request()
+
+    def neighbour_pairs(self, n: int) -> set:
+        """{(i, j)} of the current Verlet list (tests)."""
+        cnt = self.nl.count.to_numpy()[:n]
+        nbr = self.nl.nbr.to_numpy()[:n]
+        return {(i, int(nbr[i, k])) for i in range(n) for k in range(cnt[i])}
 
     def positions(self, n: int) -> np.ndarray:
         return self.x.to_numpy()[:n]
@@ -202,7 +239,18 @@ class Engine:
                 "outside": int(d[D_OUTSIDE]), "max_overlap_ratio": d[D_OVERLAP],
                 "max_overlap_grain": int(d[D_OVERLAP_I]), "v_max": d[D_VMAX],
                 "slot_overflow": int(self.overflow[None]), "z_top": d[D_ZTOP],
-                "nonfinite_grain": int(d[D_NONFINITE_I]), "outside_grain": int(d[D_OUTSIDE_I])}
+                "nonfinite_grain": int(d[D_NONFINITE_I]), "outside_grain": int(d[D_OUTSIDE_I]),
+                **self.neighbour_stats()}
+
+    def neighbour_stats(self) -> dict:
+        """Verlet-list counters: rebuilds so far, steps per rebuild, overflow (a grain had more neighbours than
+        the list holds: the guards stop the run), list capacity and the longest list of the last build."""
+        st = self.nl.state.to_numpy()
+        builds = int(st[S_BUILDS])
+        return {"neighbour_rebuilds": builds, "steps": self.steps_done,
+                "neighbour_interval": self.steps_done / builds if builds else float("nan"),
+                "neighbour_overflow": int(st[S_OVERFLOW]), "neighbour_capacity": self.nl.entries,
+                "neighbour_needed": int(max(st[S_MAX], st[S_LAST_MAX])), "neighbour_skin": self.nl.skin}
 
     # ------------------------------------------------------------------ kernels
     @ti.kernel
@@ -229,7 +277,7 @@ class Engine:
                 wi = self.w[i]
                 ek += 0.5 * wi.dot(wi) / self.inv_inertia[i]
             self.diag[D_EK] += ek
-            self.diag[D_EP] += m * (-self.par[P_GZ]) * (xi[2] - self.par[P_ZB])
+            self.diag[D_EP] += m * (-self.par[P_GZ]) * (xi[2] - self.pos64[1])
             finite = 1
             for c in ti.static(range(3)):
                 if not (ti.abs(xi[c]) < 1e30 and ti.abs(vi[c]) < 1e30):  # NaN compares false
@@ -239,7 +287,7 @@ class Engine:
                     self.diag[D_NONFINITE_I] = i
                 self.diag[D_NONFINITE] += 1.0
             rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
-            if rho > self.par[P_R] or xi[2] < self.par[P_ZB] - self.radius[i] or xi[2] > self.par[P_TOP]:
+            if rho > self.pos64[0] or xi[2] < self.pos64[1] - self.radius[i] or xi[2] > self.pos64[2]:
                 if self.diag[D_OUTSIDE] == 0.0:
                     self.diag[D_OUTSIDE_I] = i
                 self.diag[D_OUTSIDE] += 1.0
@@ -254,10 +302,10 @@ class Engine:
                 self.diag[D_ZTOP] = top
 
     @ti.kernel
-    def _step(self, n: ti.i32, dt: float, nz: ti.i32):
-        self.grid.build(self.x, n, nz)
+    def _step(self, n: ti.i32, dt: float, nz: ti.i32, nz_order: ti.i32):
+        self.nl.update(self.x, self.radius, n, nz, self.order_grid, self.order_cell, nz_order, self.ordered)
         self._forces(n, dt, nz)
-        self._integrate(n, dt)
+        self._integrate(n, dt, nz_order)
 
     @ti.func
     def _law(self, nrm, delta, v_c, m_eff, r_eff, k_n, pair: ti.template(), s_old, dt, friction: ti.template()):
@@ -302,8 +350,8 @@ class Engine:
     def _forces(self, n, dt, nz):
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
-        big_r = self.par[P_R]
-        z_base = self.par[P_ZB]
+        big_r = self.pos64[0]
+        z_base = self.pos64[1]
         for i in range(n):
             xi = self.x[i]
             vi = self.v[i]
@@ -320,54 +368,56 @@ class Engine:
             if ti.static(self.grain_friction):
                 old_count = self.slot_count[i]
                 new_count = old_count
-            c = self.grid.cell_coords_clamped(xi, nz)
-            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
-                lo, hi = self.grid.row_range(c, dy, dz, nz)
-                for kk in range(lo, hi):
-                    j = self.grid.sorted_id[kk]
-                    if j != i:
-                        d = xi - self.x[j]
-                        dist2 = d.dot(d)
-                        rj = self.radius[j]
-                        rs = ri + rj
-                        if dist2 < rs * rs and dist2 > 0.0:
-                            dist = ti.sqrt(dist2)
-                            nrm = d / dist
-                            delta = rs - dist
-                            ovl = ti.max(ovl, delta / ri)
-                            mj = self.mass[j]
-                            m_eff = mi * mj / (mi + mj)
-                            k_n = kna * rs + knb
-                            v_c = vi - self.v[j]
-                            if ti.static(self.rotation):
-                                v_c -= (ri * wi + rj * self.w[j]).cross(nrm)
-                            s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                            slot = -1
-                            if ti.static(self.grain_friction):
-                                for k in range(old_count):
-                                    if self.partner[i, k] == j:
-                                        slot = k
-                                        s_old = self.spring[i, k]
-                                        break
-                            r_eff = ri * rj / rs
-                            force, s_new, f_n = self._law(nrm, delta, v_c, m_eff, r_eff, k_n, GG, s_old, dt,
-                                                          self.grain_friction)
-                            if ti.static(self.grain_friction):
-                                if slot < 0:
-                                    if new_count < self.slots:
-                                        slot = new_count
-                                    else:
-                                        self.overflow[None] = 1
-                                    new_count += 1
-                                if slot >= 0:
-                                    self.partner[i, slot] = -(j + 2)   # mark: seen this step
-                                    self.spring[i, slot] = s_new
-                            fi += force
-                            if ti.static(self.rotation):
-                                ti_ += (-ri * nrm).cross(force)
-                                if ti.static(self.rolling):
-                                    ti_ += rolling_torque(nrm, wi - self.w[j], f_n, self.par[P_MUR + GG], r_eff,
-                                                          self.inv_inertia[i] + self.inv_inertia[j], dt)
+            # contacts are summed in the order of (cell of j now, j) (neighbours.py keeps each row so), as a
+            # gather over the grid of this step would: results do not depend on the skin or the rebuilds
+            if ti.static(self.ordered):
+                if self.nl.dirty[i] != 0:
+                    self.nl.sort_row(i, self.order_cell)
+                    self.nl.dirty[i] = 0
+            for kk in range(self.nl.count[i]):
+                j = self.nl.nbr[i, kk]
+                d = ti.cast(xi - self.x[j], float)      # relative vector in f64, then cast
+                dist2 = d.dot(d)
+                rj = self.radius[j]
+                rs = ri + rj
+                if dist2 < rs * rs and dist2 > 0.0:
+                    dist = ti.sqrt(dist2)
+                    nrm = d / dist
+                    delta = rs - dist
+                    ovl = ti.max(ovl, delta / ri)
+                    mj = self.mass[j]
+                    m_eff = mi * mj / (mi + mj)
+                    k_n = kna * rs + knb
+                    v_c = vi - self.v[j]
+                    if ti.static(self.rotation):
+                        v_c -= (ri * wi + rj * self.w[j]).cross(nrm)
+                    s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    slot = -1
+                    if ti.static(self.grain_friction):
+                        for k in range(old_count):
+                            if self.partner[i, k] == j:
+                                slot = k
+                                s_old = self.spring[i, k]
+                                break
+                    r_eff = ri * rj / rs
+                    force, s_new, f_n = self._law(nrm, delta, v_c, m_eff, r_eff, k_n, GG, s_old, dt,
+                                                  self.grain_friction)
+                    if ti.static(self.grain_friction):
+                        if slot < 0:
+                            if new_count < self.slots:
+                                slot = new_count
+                            else:
+                                self.overflow[None] = 1
+                            new_count += 1
+                        if slot >= 0:
+                            self.partner[i, slot] = -(j + 2)   # mark: seen this step
+                            self.spring[i, slot] = s_new
+                    fi += force
+                    if ti.static(self.rotation):
+                        ti_ += (-ri * nrm).cross(force)
+                        if ti.static(self.rolling):
+                            ti_ += rolling_torque(nrm, wi - self.w[j], f_n, self.par[P_MUR + GG], r_eff,
+                                                  self.inv_inertia[i] + self.inv_inertia[j], dt)
             if ti.static(self.grain_friction):
                 # keep the slots seen this step, in order; contacts that ended are freed
                 w_ = 0
@@ -379,8 +429,8 @@ class Engine:
                         w_ += 1
                 self.slot_count[i] = w_
             # side wall: inner surface of the cylinder of radius R
-            rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
-            delta_w = ri + rho - big_r
+            rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])        # f64
+            delta_w = ti.cast(ri + rho - big_r, float)
             fw = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if delta_w > 0.0 and rho > 0.0:
                 nrm = ti.Vector([-xi[0] / rho, -xi[1] / rho, 0.0], dt=float)
@@ -392,7 +442,7 @@ class Engine:
             elif ti.static(self.wall_friction):
                 self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             # base plate at z = z_base, normal +z
-            delta_b = ri - (xi[2] - z_base)
+            delta_b = ti.cast(ri - (xi[2] - z_base), float)
             fb = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if delta_b > 0.0:
                 nrm = ti.Vector([0.0, 0.0, 1.0], dt=float)
@@ -412,7 +462,7 @@ class Engine:
                 self.tq[i] = ti_
 
     @ti.func
-    def _integrate(self, n, dt):
+    def _integrate(self, n, dt, nz_order):
         gz = self.par[P_GZ]
         for i in range(n):
             a = self.f[i] / self.mass[i]
@@ -424,6 +474,13 @@ class Engine:
                 a -= self.par[P_DRAG] * self.v[i]   # background drag F = -c m v
             v = self.v[i] + a * dt          # semi-implicit Euler: velocity first ...
             self.v[i] = v
-            self.x[i] += v * dt             # ... then position with the new velocity
+            x_new = self.x[i] + ti.cast(v, ti.f64) * ti.cast(dt, ti.f64)   # ... then position (f64)
+            self.x[i] = x_new
+            self.nl.moved(i, x_new)
+            c_new = self.order_grid.cell_index(self.order_grid.cell_coords_clamped(x_new, nz_order))
+            if c_new != self.order_cell[i]:
+                self.order_cell[i] = c_new
+                if ti.static(self.ordered):
+                    self.nl.mark_rows(i)
             if ti.static(self.rotation):
                 self.w[i] += self.tq[i] * self.inv_inertia[i] * dt

@@ -1,4 +1,4 @@
-"""Uniform-grid neighbour search: counting sort of grains into cells, rebuilt on the device every step.
+"""Uniform-grid binning: counting sort of grains into cells, for the Verlet list's rebuilds (neighbours.py).
 
 Contract
 - ``Grid(capacity, dims, cell, origin)`` allocates the cell arrays once; ``build(x, n)`` (a ``ti.func`` to be
@@ -18,14 +18,17 @@ import taichi as ti
 
 @ti.data_oriented
 class Grid:
-    def __init__(self, capacity: int, dims: tuple, cell: tuple, origin: tuple):
+    def __init__(self, capacity: int, dims: tuple, cell: tuple, origin: tuple, geometry_only: bool = False):
+        """``geometry_only``: only the cell geometry (``cell_coords``, ``cell_index``, ``layers_below``), no
+        binning arrays."""
         self.dims = tuple(int(d) for d in dims)
         self.cell_count_total = self.dims[0] * self.dims[1] * self.dims[2]
-        self.count = ti.field(ti.i32, self.cell_count_total)
-        self.start = ti.field(ti.i32, self.cell_count_total + 1)
-        self.fill = ti.field(ti.i32, self.cell_count_total)
-        self.cell_of = ti.field(ti.i32, capacity)
-        self.sorted_id = ti.field(ti.i32, capacity)
+        if not geometry_only:
+            self.count = ti.field(ti.i32, self.cell_count_total)
+            self.start = ti.field(ti.i32, self.cell_count_total + 1)
+            self.fill = ti.field(ti.i32, self.cell_count_total)
+            self.cell_of = ti.field(ti.i32, capacity)
+            self.sorted_id = ti.field(ti.i32, capacity)
         self.geom = ti.field(float, 6)     # origin xyz, 1 / cell edge xyz
         self.shape = ti.field(ti.i32, 3)
         self.geom.from_numpy(np.array(

@@ -251,3 +251,8 @@ def check_state(run, diag: dict):
                           f"(tangential-history slots full, so contacts would lose their history); this needs "
                           f"very large overlaps or a wide size ratio: narrow the size distribution, stiffen the "
                           f"contacts or lower dt")
+    if diag.get("neighbour_overflow"):
+        raise UnstableRun(f"unstable: a grain has {diag.get('neighbour_needed', '?')} grains within its Verlet "
+                          f"cutoff, more than the list holds ({diag.get('neighbour_capacity', '?')}) {where} "
+                          f"(contacts would be missed); this needs grains pressed far into each other: stiffen "
+                          f"the contacts or lower dt, or lower [contact] neighbour_skin")

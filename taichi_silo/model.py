@@ -37,6 +37,20 @@ def history_slots(size_ratio: float) -> int:
     return int(math.ceil(SLOTS * ((1.0 + size_ratio) / 2.0) ** 2))
 
 
+def neighbour_capacity(size_ratio: float, skin_fraction: float) -> int:
+    """Entries per grain of the Verlet list: how many grains of the smallest diameter d_min can have their
+    centres within r_i + r_j + skin of a largest grain (d_max), if they fill the ball around those centres at
+    the densest packing fraction (0.74): ``0.74 ((R_c + d_min/2) / (d_min/2))^3`` with
+    R_c = d_max/2 + d_min/2 + skin, less the grain itself, rounded up to a multiple of 4.  Only grains
+    pressed far into each other can exceed it; the engine then raises its overflow flag (a guard stops the
+    run), never drops a neighbour silently."""
+    r_min = 0.5
+    d_max = float(size_ratio)
+    r_c = 0.5 * d_max + r_min + skin_fraction * d_max
+    cap = int(math.ceil(0.74 * ((r_c + r_min) / r_min) ** 3)) - 1
+    return max(8, 4 * int(math.ceil(cap / 4)))
+
+
 def zeta_from_restitution(e: float) -> float:
     """Damping ratio of the linear spring-dashpot for restitution e (exact for a contact that may pull)."""
     if e >= 1.0:
@@ -96,6 +110,10 @@ class Model:
     e_star: dict = None         # pair name -> E* (Pa), Hertz
     g_star: dict = None         # pair name -> G* (Pa), Hertz
     gravity_dir: tuple = (0.0, 0.0, -1.0)
+    skin: float = 0.0           # Verlet skin (m): list cutoff r_i + r_j + skin, rebuilt after skin/2 of motion
+    neighbours: int = 32        # Verlet-list entries per grain (neighbour_capacity)
+    order_cell: tuple = None    # cells >= d_max: the order in which a grain's contact forces are summed
+    order_dims: tuple = None
 
     @classmethod
     def from_scene(cls, scene: Scene, seed: int = 0) -> "Model":
@@ -138,14 +156,19 @@ class Model:
               for name, o in zip(PAIRS, (gm, wall, base))}
         D, H = scene.silo.diameter, scene.silo.height
         d_max = float(d.max())
-        nxy = max(1, int(D // d_max))        # cells at least one largest diameter wide
-        nz = max(1, int(H // d_max))
+        skin = c.neighbour_skin * d_max
+        reach = d_max + skin                 # the largest list cutoff r_i + r_j + skin
+        nxy = max(1, int(D // reach))        # cells at least one cutoff wide: the 27 cells around a grain
+        nz = max(1, int(H // reach))         # hold every grain within its cutoff
+        oxy, oz = max(1, int(D // d_max)), max(1, int(H // d_max))
         return cls(scene=scene, seed=seed, capacity=n, radius=radius, mass=mass, tube_radius=0.5 * D,
                    base_z=0.0, kn_a=kn_a, kn_b=kn_b, kt_ratio=c.k_t_ratio,
                    etat_ratio=c.tangential_damping_ratio, pairs=pairs,
                    gravity=G if fx.gravity else 0.0, cell=(D / nxy, D / nxy, H / nz),
                    dims=(nxy, nxy, nz), origin=(-0.5 * D, -0.5 * D, 0.0),
-                   slots=history_slots(d_max / float(d.min())), e_star=es, g_star=gs)
+                   slots=history_slots(d_max / float(d.min())), e_star=es, g_star=gs, skin=skin,
+                   neighbours=neighbour_capacity(d_max / float(d.min()), c.neighbour_skin),
+                   order_cell=(D / oxy, D / oxy, H / oz), order_dims=(oxy, oxy, oz))
 
     def k_n(self, d_pair):
         """Normal stiffness of a contact whose pair diameter (r_i + r_j, or 2 r for a wall) is d_pair."""

@@ -778,11 +778,10 @@ def test_f64_base_far_from_the_origin(ti_f64):
     assert ek < 1e-20
 
 
-@pytest.mark.xfail(strict=True, reason="engine.py keeps absolute positions in the working precision: in f32 "
-                   "at z = 4 m the position quantum ulp(4) = 4.8e-7 m exceeds the static overlap m g / k = "
-                   "2e-7 m, so a resting column jitters (E_kin ~ 1e-8 J) and its overlaps are off by x0.2-x4; "
-                   "needs positions relative to a local origin (or f64 positions with f32 forces)")
 def test_f32_base_far_from_the_origin(ti_f32):
+    """The same column at z = 4 m in f32: positions are f64 in both precisions and contact geometry is formed in
+    f64 before the cast (engine.py), so the static overlaps m g / k = 2e-7 m, below ulp_f32(4 m) = 4.8e-7 m,
+    are resolved to f32 precision of the overlap itself, as near the origin."""
     ratio, ek = _column_far(4.0)
     np.testing.assert_allclose(ratio, 1.0, rtol=0.05)
     assert ek < 1e-12

@@ -1,0 +1,144 @@
+"""Verlet list (taichi_silo/neighbours.py) against brute force, and the skin's claim: it trades cost, not results.
+
+- The list holds exactly the pairs within r_i + r_j + skin at its build (brute force over all pairs).
+- After every grain moves by less than skin/2, no rebuild happens and every touching pair is still listed
+  (two grains that touch now were within r_i + r_j + skin at the build); the contacts the force loop finds
+  equal the brute-force contacts.  A move beyond skin/2 triggers a rebuild at the next step.
+- A forced rebuild changes no force, and skin 0 and skin 0.3 give the same pour, bitwise: each row is kept in
+  (order cell, id) order, so a grain sums its contact forces in the same order whenever its list was built.
+- A list that is too short raises the overflow flag and the guard stops the run.
+"""
+import numpy as np
+import pytest
+
+from helpers import engine_for, make_scene, place
+from test_grid import brute_contacts, engine_contacts, random_packing
+
+
+def brute_within(x, r, skin):
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1)
+    near = d < (r[:, None] + r[None, :] + skin)
+    np.fill_diagonal(near, False)
+    return {(i, j) for i, j in zip(*np.nonzero(near))}
+
+
+def packed(seed, poly, skin=0.2, n=400, D=0.03, H=0.03):
+    rng = np.random.default_rng(seed)
+    extra = dict(d_min=0.002, d_max=0.006) if poly else dict(d=0.004)
+    scene = make_scene(n=n, D=D, H=0.2, dt=1e-9, **extra)
+    from dataclasses import replace
+    scene = replace(scene, contact=replace(scene.contact, neighbour_skin=skin))
+    model, eng = engine_for(scene, seed)
+    x, _ = random_packing(rng, n, D, H, model.radius.min() * 2, model.radius.max() * 2,
+                          on_cells=(model.cell, model.origin))
+    r = model.radius
+    x[:, 0:2] *= np.minimum(1.0, (D / 2 - r) / np.maximum(np.hypot(x[:, 0], x[:, 1]), 1e-30))[:, None]
+    place(eng, x)
+    eng.set_active_height(H + 0.01)
+    return rng, model, eng, x
+
+
+@pytest.mark.parametrize("seed,poly", [(0, False), (2, True)])
+def test_list_is_every_pair_within_the_cutoff_and_survives_motion_below_half_the_skin(ti_f64, seed, poly):
+    rng, model, eng, x = packed(seed, poly)
+    n, r, skin = len(x), model.radius, model.skin
+    assert skin == pytest.approx(0.2 * 2 * r.max())
+    eng.step(n, 1e-12, 1)                      # builds the list; nothing moves
+    assert eng.neighbour_pairs(n) == brute_within(x, r, skin)
+    d = eng.diagnostics(n)
+    assert d["neighbour_rebuilds"] == 1 and d["neighbour_overflow"] == 0
+    # every grain moves by just under skin/2 in a random direction (written straight into x: no request)
+    u = rng.normal(size=x.shape)
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    y = x + 0.499 * skin * u
+    eng.x.from_numpy(np.concatenate([y, eng.x.to_numpy()[n:]]))
+    eng.step(n, 1e-12, 1)
+    assert eng.diagnostics(n)["neighbour_rebuilds"] == 1      # below skin/2: the list was kept
+    want = brute_contacts(y, r)
+    assert len(want) > len(brute_contacts(x, r)) // 2 > 0
+    assert want <= eng.neighbour_pairs(n)
+    got = engine_contacts(eng, n)
+    assert not (got ^ want), sorted(got ^ want)[:10]
+    # one grain beyond skin/2: rebuilt at the next step, and the new list is again exactly the brute force one
+    y[7] += 0.51 * skin * u[7]
+    eng.x.from_numpy(np.concatenate([y, eng.x.to_numpy()[n:]]))
+    eng.step(n, 1e-12, 2)
+    assert eng.diagnostics(n)["neighbour_rebuilds"] == 2
+    assert eng.neighbour_pairs(n) == brute_within(eng.positions(n), r, skin)
+
+
+def pour(skin, steps, seed=3, n=300, ordered=True):
+    """n grains on a jittered lattice falling at up to 0.3 m/s onto the base and each other (frictional)."""
+    from dataclasses import replace
+    scene = make_scene(n=n, D=0.03, H=0.2, d=0.004, dt=1e-5, e=0.5)
+    scene = replace(scene, contact=replace(scene.contact, neighbour_skin=skin))
+    from taichi_silo.engine import Engine
+    from taichi_silo.model import Model
+    model = Model.from_scene(scene)
+    eng = Engine(model, ordered_sums=ordered)
+    rng = np.random.default_rng(seed)
+    g = np.arange(-0.0105, 0.0106, 0.0042)
+    pts = np.array([(a, b, c) for c in np.arange(0.003, 0.2, 0.0042) for b in g for a in g
+                    if np.hypot(a, b) < 0.0125])[:n]
+    pts += rng.uniform(-1e-4, 1e-4, pts.shape)
+    place(eng, pts, rng.uniform(-0.3, 0.3, pts.shape))
+    eng.set_active_height(0.2)
+    return model, eng, steps
+
+
+def test_forced_rebuild_changes_no_force(ti_f64):
+    _, a, steps = pour(0.3, 1500)
+    _, b, _ = pour(0.3, 1500)
+    n = 300
+    a.step(n, 1e-5, steps)
+    b.step(n, 1e-5, steps)
+    assert np.array_equal(a.positions(n), b.positions(n))          # deterministic
+    builds = a.diagnostics(n)["neighbour_rebuilds"]
+    assert builds < steps / 10                                     # the list is reused for many steps
+    b.rebuild_neighbours()
+    a.step(n, 1e-5, 1)
+    b.step(n, 1e-5, 1)
+    assert b.diagnostics(n)["neighbour_rebuilds"] == builds + 1
+    fa, fb = a.forces(n), b.forces(n)
+    assert np.abs(fa).max() > 0
+    assert np.array_equal(fb, fa)
+
+
+def test_skin_zero_and_skin_positive_give_the_same_pour(ti_f64):
+    """Skin 0 rebuilds whenever a grain moves; skin 0.3 d every few hundred steps: the lists differ (skin 0.3
+    lists grains that do not touch) but the touching pairs and the order of their sums are the same, so the
+    trajectories are identical; the unordered variant (``ordered_sums=False``) agrees to round-off."""
+    _, a, steps = pour(0.0, 3000)
+    _, b, _ = pour(0.3, 3000)
+    n = 300
+    a.step(n, 1e-5, steps)
+    b.step(n, 1e-5, steps)
+    da, db = a.diagnostics(n), b.diagnostics(n)
+    assert da["neighbour_rebuilds"] >= steps - 1               # skin 0: every step
+    assert db["neighbour_rebuilds"] < steps / 10
+    assert da["max_overlap_ratio"] > 0.001                     # the grains did collide
+    assert np.array_equal(b.positions(n), a.positions(n)) and np.array_equal(b.velocities(n), a.velocities(n))
+    assert np.array_equal(b.spins(n), a.spins(n))
+    _, c, _ = pour(0.3, 3000, ordered=False)
+    c.step(n, 1e-5, steps)
+    np.testing.assert_allclose(c.positions(n), a.positions(n), rtol=0, atol=1e-10)
+
+
+def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
+    from types import SimpleNamespace
+    from taichi_silo.engine import Engine
+    from taichi_silo.guards import UnstableRun, check_state
+    from taichi_silo.model import Model
+    scene = make_scene(n=20, D=0.03, H=0.1, d=0.004, dt=1e-9)
+    model = Model.from_scene(scene)
+    model.neighbours = 4                       # too short for a grain with 6 neighbours
+    eng = Engine(model)
+    c = np.array([0.0, 0.0, 0.01])
+    pts = [c] + [c + 0.004 * np.array(v) for v in np.vstack([np.eye(3), -np.eye(3)])]
+    place(eng, np.array(pts))
+    eng.step(7, 1e-12, 1)
+    d = eng.diagnostics(7)
+    assert d["neighbour_overflow"] == 1 and d["neighbour_needed"] == 6 and d["neighbour_capacity"] == 4
+    run = SimpleNamespace(step_count=10, sim_time=1e-4, dt=1e-9, energy_ref=None, engine=eng)
+    with pytest.raises(UnstableRun, match="more than the list holds"):
+        check_state(run, d)
