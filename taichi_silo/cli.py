@@ -189,18 +189,16 @@ def cmd_keys(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from .guards import timestep_report, MIN_RESOLUTION
+    from .guards import timestep_report
     from .model import Model
     path = resolve_scene(args.scene)
     scene = load_scene(path, scene_overrides(args.overrides))
     model = Model.from_scene(scene)
     r = timestep_report(model, scene.time.dt)
     print(f"scene {scene.name} ({path}): {scene.grain_count} grains of {scene.d_mean * 1e3:.2f} mm")
-    print(f"  dt                      {r['dt']:.3g} s")
-    print(f"  stability limit         {r['dt_stable']:.3g} s  (packing bound; single contact "
-          f"{r['dt_single_contact']:.3g} s)  -> {'ok' if r['stable'] else 'REFUSED'}")
-    print(f"  contact time t_c        {r['t_contact']:.3g} s = {r['resolution']:.1f} steps "
-          f"(want >= {MIN_RESOLUTION}) -> {'ok' if r['resolved'] else 'WARNING'}")
+    from .guards import report_lines
+    for line in report_lines(r):        # dt, the enforced limit, single contact, strict bound, t_c (and Hertz)
+        print(f"  {line}")
     print(f"  stiffest k_n            {r['k_n_max']:.4g} N/m on the lightest grain, {r['m_min']:.3g} kg")
     return 0 if r["stable"] else EXIT_USAGE
 

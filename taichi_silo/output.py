@@ -130,12 +130,25 @@ def summary(scene, result, prov: dict, timestep: dict) -> dict:
                          "pour_speed_m_s": f.pour_speed, "settle_ratio": f.settle_ratio,
                          "settle_min_time_s": f.settle_min_time, "settle_max_time_s": f.settle_max_time,
                          "average_window_s": f.average_window, "dt_s": timestep["dt"]},
+            "diagnostics": diagnostics_summary(result),
             "timestep": timestep, "provenance": prov}
 
 
+def diagnostics_summary(result) -> dict:
+    """summary.json's "diagnostics": the column at the last level measured (taichi_silo/diagnostics.py) without
+    its height profile (that is diagnostics.csv), and a few numbers per level."""
+    d = getattr(result, "diagnostics", None) or {}
+    if not d:
+        return {}
+    return {**{k: v for k, v in d.items() if k != "profile"}, "profile_file": "diagnostics.csv",
+            "per_level": list(getattr(result, "level_diagnostics", []))}
+
+
 def write_outputs(out_dir: Path, scene, result, prov: dict, timestep: dict) -> dict:
+    from .diagnostics import profile_csv
     doc = summary(scene, result, prov, timestep)
     write_atomic(out_dir / "levels.csv", levels_csv(result.levels))
+    write_atomic(out_dir / "diagnostics.csv", profile_csv(getattr(result, "diagnostics", None) or {}))
     write_atomic(out_dir / "summary.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
     return doc
 

@@ -34,6 +34,8 @@ class RunResult:
     steps: int = 0
     wall_time: float = 0.0
     grains: int = 0
+    diagnostics: dict = field(default_factory=dict)    # of the column at the last level (diagnostics.py)
+    level_diagnostics: list = field(default_factory=list)   # a few numbers per level
 
     @property
     def complete(self) -> bool:
@@ -169,6 +171,17 @@ class FillRun:
                 since_check = 0
         return base, wall
 
+    def _diagnose(self, level):
+        """Mobilisation profile and force balance of the column just measured (read-only, numpy)."""
+        from .diagnostics import LEVEL_KEYS, column_diagnostics
+        try:
+            d = column_diagnostics(self.engine, self.model, self.n, base_z=self.base_z, dt=self.dt)
+        except Exception as err:   # a diagnostic must never stop a run: say why it is missing
+            d = {"error": f"{type(err).__name__}: {err}"}
+        d["level"] = level["level"]
+        self.result.diagnostics = d
+        self.result.level_diagnostics.append({k: d.get(k) for k in LEVEL_KEYS})
+
     # -- the run
     def run(self) -> RunResult:
         t_wall = time.perf_counter()
@@ -196,6 +209,7 @@ class FillRun:
                     "settle_time_s": settle_time, "sim_time_s": self.sim_time, "steps": self.step_count,
                     "settled": bool(settled), "e_ratio": float(ratio)}
                 res.levels.append(level)
+                self._diagnose(level)
                 for ob in self.observers:
                     ob.on_level(self, level)
         except UnstableRun as err:

@@ -595,9 +595,185 @@ def test_friction_extremes_in_a_packing(ti_f64, poured, mu):
         assert np.mean(base) > 0
 
 
-def test_rolling_resistance_is_not_implemented():
-    pytest.skip("rolling resistance is not implemented yet ([materials] rolling_friction is not used by the "
-                "engine); its hard case (mu_r >= tan(theta) holds a sphere on an incline) waits for it")
+def rolling_scene(mu_r, **kw):
+    """make_scene with rolling resistance on and rolling friction mu_r for every contact type."""
+    from taichi_silo.scene import parse_scene
+    t = make_scene(**kw).text
+    t = t.replace("[materials.wall]\n", f"rolling_friction = {mu_r}\n[materials.wall]\nrolling_friction = {mu_r}\n")
+    return parse_scene(t.replace("[effects]\n", "[effects]\nrolling_resistance = true\n"), "roll.toml")
+
+
+@pytest.mark.parametrize("mu_r", [0.6, 5.0])
+def test_rolling_resistance_large_never_reverses_the_spin(ti_f64, mu_r):
+    """A grain rolling on the base at v0 = 5 cm/s with rolling friction 12x (mu_r = 0.6) and 100x (mu_r = 5)
+    Boac's 0.05, mu = 0.5.  The torque |M_r| = mu_r R F_n is capped at |w_r| / ((1/I_i + 1/I_j) dt), the torque
+    that stops the relative rolling spin in one step, so a single contact can only bring the spin to zero,
+    never reverse it: w_y >= 0 at every step until it stops, and the energy (E_kin with rotation, E_pot,
+    springs) never rises.  Rolling without slip needs the friction force (5/7) mu_r F_n (m v' = F,
+    I w' = -M_r - r F, v' = r w'), so mu_r <= 1.4 mu: mu_r = 0.6 rolls and stops at t = 7 v0 / (5 mu_r g).
+    mu_r = 5 > 1.4 mu: it slides from the start; the spin falls faster than v / r and is then held at zero
+    (mu_r > mu: the rolling torque can cancel the friction torque), so v falls at mu g and stops at
+    t = v0 / (mu g).  Both end at rest."""
+    mu, v0 = 0.5, 0.05
+    scene = rolling_scene(mu_r, n=1, mu=mu, mu_w=mu, mu_b=mu, e=0.5, D=0.6, H=0.1)
+    model, engine = engine_for(scene)
+    assert model.pairs["grain_base"].rolling_friction == pytest.approx(mu_r)
+    r, m = float(model.radius[0]), float(model.mass[0])
+    place(engine, [[-0.2, 0, r - m * G / model.k_n(2 * r)]], [[v0, 0, 0]], [[0, v0 / r, 0]])
+    t_stop = 7 * v0 / (5 * mu_r * G) if mu_r <= 1.4 * mu else v0 / (mu * G)
+    k = model.k_n(2 * r)
+
+    def energy():      # E_kin (with rotation) + E_pot + the normal spring on the base
+        d = engine.diagnostics(1)
+        return d["e_kin"] + d["e_pot"] + 0.5 * k * max(r - engine.positions(1)[0, 2], 0.0) ** 2
+    # the stuck tangential spring stores at most (mu m g)^2 / (2 k_t) (its force is capped at mu F_n): energy
+    # may move into and out of it, no more may appear
+    slack = (mu * m * G) ** 2 / (2 * model.kt_ratio * k)
+    e_prev = energy()
+    stopped = None
+    for step in range(int(1.5 * t_stop / DT)):
+        engine.step(1, DT, 1)
+        v, w = engine.velocities(1), engine.spins(1)
+        if stopped is None:     # after the stop the stuck tangential spring may rock it by 1e-3 v0 / r
+            assert w[0, 1] >= 0.0, f"spin reversed at step {step}"
+        e = energy()
+        assert e <= e_prev + slack, f"energy rose by {e - e_prev:.3g} J at step {step}"
+        e_prev = min(e, e_prev)
+        if stopped is None and v[0, 0] < 1e-3 * v0:
+            stopped = (step + 1) * DT
+    assert stopped == pytest.approx(t_stop, rel=0.05)
+    assert abs(engine.velocities(1)[0, 0]) < 1e-3 * v0 and abs(engine.spins(1)[0, 1]) * r < 1e-3 * v0
+    assert_sane(engine, model, 1)
+
+
+def test_rolling_resistance_large_in_a_packing_keeps_energy_bounded(ti_f64, poured):
+    """The poured packing with mu_r = 1 on every contact for 0.06 s: finite, inside, E_kin + E_pot + elastic
+    never above its start (the rolling torque is dissipative: its power -M_r |w_r| <= 0)."""
+    scene = rolling_scene(1.0, **PACK)
+    model, engine = engine_for(scene)
+    n = poured["n"]
+    place(engine, poured["x"], poured["v"], poured["w"])
+    engine.step(n, DT, 100)
+    d0 = engine.diagnostics(n)
+    e0 = d0["e_kin"] + d0["e_pot"] + elastic_energy(engine, model, n)
+    for _ in range(6):
+        engine.step(n, PACK["dt"], 500)
+        d = assert_sane(engine, model, n, what="mu_r = 1")
+        assert d["e_kin"] + d["e_pot"] + elastic_energy(engine, model, n) <= e0 * (1 + 1e-9)
+    assert d["max_overlap_ratio"] < 0.05
+
+
+@pytest.mark.xfail(strict=True, reason="each contact caps its rolling torque at the one that stops its own "
+                   "relative spin in one step; a grain with Z contacts sums Z such torques and can overshoot "
+                   "(reverse its spin), so a packing with large mu_r keeps a steady chatter (E_kin 3.5e-8 J at "
+                   "mu_r = 1, 3.3e-9 J at 0.3, 4e-11 J without rolling resistance); needs the cap shared among "
+                   "a grain's contacts (contact.py / engine.py, docs/stability.md section 6)")
+def test_rolling_resistance_large_lets_a_packing_come_to_rest(ti_f64, poured):
+    scene = rolling_scene(1.0, **PACK)
+    model, engine = engine_for(scene)
+    n = poured["n"]
+    place(engine, poured["x"], poured["v"], poured["w"])
+    engine.step(n, PACK["dt"], 6000)
+    assert engine.diagnostics(n)["e_kin"] < 1e-9    # without rolling resistance: 4e-11 J
+
+
+# ================================================================================ Hertz-Mindlin time step
+def hertz_scene(e=0.5, **kw):
+    return with_overrides(make_scene(**{**dict(D=0.025, H=0.2, n=100, batch=100, e=e, dt=2e-5, settle=1e-4,
+                                               window=0.005, mu=0.3), **kw}),
+                          contact={"law": "hertz"}, fill={"settle_max_time": 0.3})
+
+
+def test_hertz_bound_is_the_contact_linearised_at_its_largest_overlap(ti_f64):
+    """Equal grains: the grain-grain row takes the energy m v^2 (two grains meeting head-on at v, m* = m/2) on
+    top of the static load, so W(delta_max) = W(delta_static) + m v^2 with W = (8/15) E* sqrt(R*) delta^(5/2);
+    its normal stiffness is Hertz's tangent 2 E* sqrt(R* delta_max), the tangential mode 3.5 * 8 G* sqrt(R*
+    delta_max) (contact-point mass m*/3.5 with rotation), damping ratio sqrt(5/6) zeta (Tsuji).  An impact on
+    the base at the report's v_max (the engine) overlaps less than the base row's delta_max."""
+    scene = hertz_scene()
+    model = Model.from_scene(scene)
+    rep = timestep_report(model, DT)
+    rows = contact_table(model)
+    gg = next(r for r in rows if r["contact"].startswith("grain-grain") and r["mode"] == "normal")
+    gt = next(r for r in rows if r["contact"].startswith("grain-grain") and r["mode"] == "tangential")
+    m, r = float(model.mass[0]), float(model.radius[0])
+    es, gs, v = model.e_star["grain_grain"], model.g_star["grain_grain"], rep["v_max_hertz"]
+    w = lambda d: 8 / 15 * es * math.sqrt(r / 2) * d ** 2.5
+    assert w(gg["delta_max"]) == pytest.approx(w(gg["delta_static"]) + m * v * v, rel=1e-9)
+    assert gg["k_n"] == pytest.approx(2 * es * math.sqrt(r / 2 * gg["delta_max"]))
+    assert gt["k_n"] == pytest.approx(3.5 * 8 * gs * math.sqrt(r / 2 * gg["delta_max"]))
+    assert gg["zeta"] == pytest.approx(math.sqrt(5 / 6) * zeta_from_restitution(0.5))
+    assert rep["dt_single_contact"] == gt["dt_limit"] and "tangential" in rep["stiffest_contact"]
+    assert v == pytest.approx(math.sqrt(2 * G * rep["fall_height_m"]))
+    # the engine's impact at v_max on the base stays inside the bound's overlap
+    s1 = hertz_scene(n=1, batch=1, gf=False, wf=False, bf=False, rot=False, grav=False)
+    _, engine = engine_for(s1)
+    base = next(x for x in rows if x["contact"].startswith("grain-base") and x["mode"] == "normal")
+    place(engine, np.array([[0.0, 0.0, r + 1e-6]]), np.array([[0.0, 0.0, -v]]))
+    d_max = 0.0
+    for _ in range(300):
+        engine.step(1, 1e-6, 1)
+        d_max = max(d_max, r - engine.positions(1)[0, 2])
+    assert 0.5 * base["delta_max"] < d_max < base["delta_max"]
+
+
+def test_hertz_dt_above_the_limit_is_refused_with_both_numbers_and_a_safe_dt():
+    model = Model.from_scene(hertz_scene())
+    r = timestep_report(model, DT)
+    lim = r["dt_stable"]
+    with pytest.raises(StepTooLarge) as err:
+        check_timestep(model, 1.1 * lim, "test.toml")
+    msg = str(err.value)
+    assert f"{1.1 * lim:g}" in msg and f"{lim:.3g}" in msg and "Hertz" in msg and "\n" not in msg
+    assert f"Rayleigh step {r['dt_rayleigh']:.3g} s" in msg and f"Hertz time {r['t_hertz']:.3g} s" in msg
+    safe = float(msg.rsplit("use dt <= ", 1)[1].split()[0])
+    assert 0.99 * lim <= safe <= lim
+    check_timestep(model, safe, "test.toml")
+    (warning,) = check_timestep(model, r["t_contact"] / 15, "test.toml")      # resolution: a warning
+    assert "fastest impact" in warning and "fewer than 20" in warning
+
+
+def test_hertz_pour_at_09_of_the_limit_is_stable(ti_f64):
+    """100 Hertz grains poured at 0.9 dt_stable: no guard trips, the batch settles (E_kin / E_pot < 1e-4), then
+    3000 steps at rest: finite, inside, E_kin + E_pot never above its start plus the stored normal elastic
+    energy (sum of (8/15) E* sqrt(R*) delta^(5/2), numpy), and E_kin decays."""
+    from taichi_silo.protocol import FillRun
+    scene = hertz_scene()
+    model, engine = engine_for(scene)
+    dt = 0.9 * timestep_report(model, DT)["dt_stable"]
+    res = FillRun(scene, engine, model, dt=dt).run()
+    assert res.status == "complete" and res.levels[-1]["settled"], res.reason
+    n = model.capacity
+
+    def hertz_elastic():
+        x, rr = engine.positions(n), model.radius[:n]
+        dd = np.linalg.norm(x[:, None] - x[None], axis=2)
+        iu = np.triu_indices(n, 1)
+        delta = np.clip((rr[:, None] + rr[None] - dd)[iu], 0, None)
+        r_eff = (rr[:, None] * rr[None] / (rr[:, None] + rr[None]))[iu]
+        e = float((8 / 15 * model.e_star["grain_grain"] * np.sqrt(r_eff) * delta ** 2.5).sum())
+        d_w = np.clip(rr + np.hypot(x[:, 0], x[:, 1]) - model.tube_radius, 0, None)
+        d_b = np.clip(rr - (x[:, 2] - model.base_z), 0, None)
+        return e + float((8 / 15 * np.sqrt(rr) * (model.e_star["grain_wall"] * d_w ** 2.5
+                                                   + model.e_star["grain_base"] * d_b ** 2.5)).sum())
+    d0 = engine.diagnostics(n)
+    e0 = d0["e_kin"] + d0["e_pot"] + hertz_elastic()
+    for _ in range(6):
+        engine.step(n, dt, 500)
+        d = assert_sane(engine, model, n, what="Hertz at 0.9")
+        assert d["e_kin"] + d["e_pot"] <= e0
+    assert d["e_kin"] < d0["e_kin"] and d["max_overlap_ratio"] < 0.05
+
+
+def test_hertz_limit_is_within_a_factor_5_of_the_onset(ti_f64):
+    """The other side (measured, docs/stability.md 1.3): poured at 5 dt_stable (above the normal single-contact
+    limit at the impact overlap, 3.75 dt_stable) the batch blows up and a guard stops the run."""
+    from taichi_silo.protocol import FillRun
+    scene = hertz_scene()
+    model, engine = engine_for(scene)
+    dt = 5 * timestep_report(model, DT)["dt_stable"]
+    res = FillRun(scene, engine, model, dt=dt).run()
+    assert res.status == "unstable", res.reason
 
 
 # ====================================================================================== geometry edge cases
