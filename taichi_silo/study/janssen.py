@@ -206,7 +206,7 @@ def scene_row(name: str, reading: str, outs: list) -> tuple[dict, dict]:
            "rms_residual_kg": mean_fit.rms_residual, "rms_residual_rel": mean_fit.rms_residual / fit.m_sat,
            "r2": mean_fit.r2, "max_m_a_over_m_t": float(np.max(ens["m_a_all"] / ens["m_t_all"])),
            "wall_time_s": float(sum(o.summary.get("wall_time_s", 0.0) for o in outs))}
-    for key in ("wall_friction_share", "coulomb_fraction_wall", "force_balance_residual_rel"):
+    for key in ("wall_share", "base_share", "fraction_at_coulomb", "mean_mobilisation", "residual_over_weight"):
         vals = [((o.summary.get("diagnostics") or {}).get(key)) for o in outs]
         vals = [v for v in vals if isinstance(v, (int, float))]
         if vals:
@@ -298,6 +298,17 @@ def pour_rows(done: list) -> list[dict]:
     return out
 
 
+def _profile(out: Path) -> list[dict]:
+    import csv
+    p = Path(out) / "diagnostics.csv"
+    if not p.exists():
+        return []
+    with open(p, newline="") as f:
+        rows = [{k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()}
+                for r in csv.DictReader(f)]
+    return [r for r in rows if r.get("wall_contacts", 0) > 0]
+
+
 def _g(v, scale=1e3, fmt=".1f"):
     return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v * scale, fmt)
 
@@ -315,14 +326,15 @@ def report(scene_rows, expo, pour, rows, command) -> str:
                  f"{r['lambda_over_d']:.1f} | {r['mu_w_K_fit']:.3f} | {r['mu_w_K_rankine']:.3f}..{r['mu_w_K_jaky']:.3f}"
                  f" | {_g(r['m_t_95_over_m_sat'], 1, '.2f')} | {_g(r['rms_residual_rel'], 100, '.1f')} % | "
                  f"{r['max_m_a_over_m_t']:.3f} |")
-    if any("wall_friction_share" in r for r in scene_rows):
-        L += ["", "## Diagnostics of the settled column (mean over seeds)", "",
-              "| scene | reading | wall friction share of the weight | wall contacts at the Coulomb limit | "
-              "force-balance residual / weight |", "|---|---|---|---|---|"]
-        for r in scene_rows:
-            L.append(f"| {r['scene']} | {r['reading']} | {_g(r.get('wall_friction_share'), 1, '.3f')} | "
-                     f"{_g(r.get('coulomb_fraction_wall'), 1, '.3f')} | "
-                     f"{_g(r.get('force_balance_residual_rel'), 1, '.2e')} |")
+    if any("wall_share" in r for r in scene_rows):
+        L += ["", "## Diagnostics of the settled column at the last level (mean over seeds)", "",
+              "| scene | reading | wall share of the weight | base share | wall contacts at the Coulomb limit | "
+              "mean mobilisation abs(f_t) / (mu_w f_n) | force-balance residual / weight |",
+              "|---|---|---|---|---|---|---|"]
+        for r in sorted(scene_rows, key=lambda r: (r["material"], r["D_m"], r["reading"])):
+            L.append(f"| {r['scene']} | {r['reading']} | {_g(r.get('wall_share'), 1, '.3f')} | "
+                     f"{_g(r.get('base_share'), 1, '.3f')} | {_g(r.get('fraction_at_coulomb'), 1, '.3f')} | "
+                     f"{_g(r.get('mean_mobilisation'), 1, '.3f')} | {_g(r.get('residual_over_weight'), 1, '.1e')} |")
     if expo:
         L += ["", "## M_sat against D (Janssen: exponent 3)", "",
               "| material | reading | diameters | exponent | +- | consistent with 3 (2 sigma) |", "|---|---|---|---|---|---|"]
@@ -338,7 +350,7 @@ def report(scene_rows, expo, pour, rows, command) -> str:
                      f"{_g(p['m_sat_err_kg'])} | {_g(p['m_a_last_mean_kg'])} | {_g(p['m_t_last_kg'])} | "
                      f"{p['max_m_a_over_m_t']:.3f} |")
     L += ["", "Files: runs.csv, scenes.csv, curves.csv, exponent.csv, pour_height.csv, ma_mt.png, msat_d.png, "
-          "readings.png, pour_height.png.", ""]
+          "readings.png, pour_height.png, mobilisation.png.", ""]
     return "\n".join(L)
 
 
@@ -408,6 +420,24 @@ def plots(root: Path, ens_by: dict, expo, pour, done):
             fig.tight_layout()
             fig.savefig(root / "readings.png", dpi=110)
             plt.close(fig)
+    prof = [(o, _profile(o.out)) for o in done if dict(o.spec.meta).get("group") == "main" and o.spec.seed == 0]
+    prof = [(o, p) for o, p in prof if p]
+    if prof:
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for o, p in prof:
+            meta = dict(o.spec.meta)
+            depth = [r["depth_mid_m"] * 1e3 for r in p]
+            ax.plot([r["mean_mobilisation"] for r in p], depth, "-" if meta["reading"] == "as_poured" else "--",
+                    marker=".", label=f"{meta['scene_name']} {meta['reading']}")
+        ax.invert_yaxis()
+        ax.set_xlabel("wall contacts: mean abs(f_t) / (mu_w f_n)  (1 = at the Coulomb limit)")
+        ax.set_ylabel("depth below the free surface [mm]")
+        ax.set_xlim(0, 1.05)
+        ax.set_title("friction mobilisation at the wall (last level, seed 0)")
+        ax.legend(fontsize=6)
+        fig.tight_layout()
+        fig.savefig(root / "mobilisation.png", dpi=110)
+        plt.close(fig)
     if pour:
         fig, ax = plt.subplots(figsize=(5.5, 4.5))
         for o in done:
