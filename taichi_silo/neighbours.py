@@ -4,12 +4,13 @@ Contract
 - ``VerletList(capacity, entries, skin, grid)``: a full list (each grain lists all its neighbours, so the
   force loop is a gather: no atomics) of at most ``entries`` ids per grain, of every grain j whose centre is
   within r_i + r_j + skin of grain i's centre at the last build.
-- ``update(x, radius, n, nz)`` (a ``ti.func``, called at the top level of the step kernel) rebuilds the list
+- ``update(x, radius, n, nz, order_grid, order_cell, nz_order, ordered)`` (a ``ti.func``, called at the top
+  level of the step kernel) rebuilds the list
   only when a rebuild was requested: by ``moved`` (some grain has moved more than skin/2 since the last
   build: the standard criterion, so that no pair can come into contact unlisted: each of the two grains has
   moved at most skin/2) or by the host (``request``: new grains, a new state, a new active count).  A
   rebuild bins the grains (``Grid.build``, serial, ids ascending within a cell) and scans the 27 cells around
-  each grain in a fixed order, so a list is ordered as the grid gather was and runs are reproducible.  When
+  each grain in a fixed order (then sorts each row, below), so runs are reproducible.  When
   no rebuild is due, the loops run over empty ranges (no thread-pool round trip).
 - Skin 0: any motion triggers a rebuild: the list then holds exactly the touching pairs of each step.
 - A grain with more than ``entries`` neighbours raises the overflow flag (and records the largest count
