@@ -158,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress display")
     s.add_argument("--threads", type=_positive_int, default=None, help="CPU threads (default: all cores)")
     _add_set(s)
+    from .quality import DEFAULT as _QDEFAULT, NAMES as _QNAMES, help_text as _qhelp
+    s.add_argument("--quality", choices=_QNAMES, default=_QDEFAULT,
+                   help="accuracy against time (docs/accuracy.md; overrides applied like --set and kept in the "
+                        "provenance, an explicit --set wins): " + _qhelp())
     _add_studies(sub)
     sub.add_parser("list", help="list the scenes, one line each")
     c = sub.add_parser("check", help="print a scene's time-step limits and contact resolution, without running")
@@ -220,6 +224,13 @@ def cmd_scene(args) -> int:
     from .model import Model
     path = resolve_scene(args.scene)
     scene = load_scene(path, scene_overrides(args.overrides))
+    if args.quality != "balanced":      # preset values relative to the scene (with the user's --set), then --set
+        from .quality import preset_overrides
+        user = scene_overrides(args.overrides)
+        preset = preset_overrides(scene, args.quality, args.seed, explicit=user)
+        scene = load_scene(path, {**preset, **user})
+        print(f"taichi_silo: --quality {args.quality}: " + ", ".join(f"{k} = {v:g}" for k, v in preset.items()),
+              file=sys.stderr)
     out = _prepare_out(args.out or Path("out") / scene.name)
     model = Model.from_scene(scene, args.seed)
     try:
@@ -238,13 +249,13 @@ def cmd_scene(args) -> int:
         stop("interrupted by the user (Ctrl-C)" if signum == signal.SIGINT
              else f"stopped by signal {signal.Signals(signum).name}")
     old = {sig: signal.signal(sig, _signal) for sig in (signal.SIGTERM, signal.SIGINT)}
-    prov = provenance(scene, None, args.seed)
+    prov = provenance(scene, None, args.seed, {"quality": args.quality})
     rrd = None
     try:
         info = runtime.init(args.arch, args.precision, cpu_threads=args.threads)
         from .engine import Engine
         from .progress import Progress
-        prov = provenance(scene, info, args.seed)
+        prov = provenance(scene, info, args.seed, {"quality": args.quality})
         observers = [Progress(enabled=not args.quiet)]
         if not args.no_record and scene.output.record:
             rrd = out / f"{scene.name}.rrd"
