@@ -13,8 +13,8 @@ What it measures (docs/performance.md has the results and the exact commands):
                   same, now filled, cache ("warm"); import + ti.init reported apart.
   physics check   (``--check``) base-plate force of both codes on the same settled packing, averaged over
                   the last half of ``--check-steps`` steps, so that speed is compared at equal physics.
-  breakdown       (``--breakdown``) our per-step time split into list rebuild (binning + Verlet list) / the
-                  step without a rebuild / forces / integration / launch, timed with kernels of this file
+  breakdown       (``--breakdown``) our per-step time split into a step with a list rebuild / the mean
+                  step / binning / forces without a rebuild / integration / launch, timed with kernels of this file
                   that call the engine's own ti.funcs one at a time; list length, contacts and the rebuild
                   interval of the measured block.
   skin            ``--skin F`` sets [contact] neighbour_skin (fraction of d); the default is the scene's.
@@ -213,16 +213,12 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
     nz, nzo = eng.nz, eng.nz_order
 
     @ti.kernel
-    def k_update(n: ti.i32, nz: ti.i32):       # the list update: a full rebuild if requested, else nothing
-        eng.nl.update(eng.x, eng.radius, n, nz, eng.order_grid, eng.order_cell, nzo, eng.ordered)
-
-    @ti.kernel
     def k_bin(n: ti.i32, nz: ti.i32):
         eng.grid.build(eng.x, n, nz)
 
     @ti.kernel
-    def k_forces(n: ti.i32, dt: float, nz: ti.i32):
-        eng._forces(n, dt, nz)
+    def k_forces(n: ti.i32, dt: float, nz: ti.i32):  # without a list rebuild
+        eng._forces(n, dt, nz, 0, nzo)
 
     @ti.kernel
     def k_integrate(n: ti.i32, dt: float):
@@ -263,11 +259,12 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
     b0 = eng.neighbour_stats()["neighbour_rebuilds"]
     res = dict(step=timed(eng.step, n, dt, 1))
     res["rebuild_interval"] = (reps + 1) / max(1, eng.neighbour_stats()["neighbour_rebuilds"] - b0)
-    res.update(rebuild=timed(k_update, n, nz, before=eng.nl.request), no_rebuild=timed(k_update, n, nz),
+    # a step with a requested rebuild (binning + every row rebuilt in the force loop) against one without
+    res.update(step_with_rebuild=timed(eng.step, n, dt, 1, before=eng.nl.request),
                binning=timed(k_bin, n, nz), forces=timed(k_forces, n, dt, nz),
                integrate=timed(k_integrate, n, dt), empty_launch=timed(k_empty))
     eng.nl.request()
-    k_update(n, nz)
+    eng.step(n, dt, 1)
     k_contacts(n)
     res["contacts_per_grain"] = float(touch.to_numpy().mean())
     res["list_per_grain"] = float(eng.nl.count.to_numpy()[:n].mean())

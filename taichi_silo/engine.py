@@ -33,7 +33,7 @@ import taichi as ti
 from .contact import hertz_force, linear_force, rolling_torque
 from .grid import Grid
 from .model import PAIRS, Model
-from .neighbours import S_BUILDS, S_LAST_MAX, S_MAX, S_OVERFLOW, VerletList
+from .neighbours import S_BUILDS, S_LAST_MAX, S_MAX, S_NEED, S_OVERFLOW, VerletList
 
 # indices into the parameter field
 P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP, P_GX, P_GY, P_CAP, P_DRAG = range(12)
@@ -303,8 +303,10 @@ class Engine:
 
     @ti.kernel
     def _step(self, n: ti.i32, dt: float, nz: ti.i32, nz_order: ti.i32):
-        self.nl.update(self.x, self.radius, n, nz, self.order_grid, self.order_cell, nz_order, self.ordered)
-        self._forces(n, dt, nz)
+        go = self.nl.state[S_NEED]
+        self.nl.begin(self.x, n, nz, go)
+        self._forces(n, dt, nz, go, nz_order)
+        self.nl.end(go)
         self._integrate(n, dt, nz_order)
 
     @ti.func
@@ -347,7 +349,8 @@ class Engine:
         return force, tq
 
     @ti.func
-    def _forces(self, n, dt, nz):
+    def _forces(self, n, dt, nz, go, nz_order):
+        """go != 0: rebuild each grain's Verlet row first (neighbours.py)."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
         big_r = self.pos64[0]
@@ -370,9 +373,12 @@ class Engine:
                 new_count = old_count
             # contacts are summed in the order of (cell of j now, j) (neighbours.py keeps each row so), as a
             # gather over the grid of this step would: results do not depend on the skin or the rebuilds
-            if ti.static(self.ordered):
+            if go != 0:
+                self.nl.build_row(i, self.x, self.radius, nz, self.order_grid, self.order_cell, nz_order,
+                                  self.ordered)
+            elif ti.static(self.ordered):
                 if self.nl.dirty[i] != 0:
-                    self.nl.sort_row(i, self.order_cell)
+                    self.nl.sort_row(i, self.x, self.order_grid, nz_order)
                     self.nl.dirty[i] = 0
             for kk in range(self.nl.count[i]):
                 j = self.nl.nbr[i, kk]

@@ -11,11 +11,11 @@ Contract
   moved at most skin/2) or by the host (``request``: new grains, a new state, a new active count).  A
   rebuild bins the grains (``Grid.build``, serial, ids ascending within a cell) and scans the 27 cells around
   each grain in a fixed order (then sorts each row, below), so runs are reproducible.  When
-  no rebuild is due, the loops run over empty ranges (no thread-pool round trip).
+  no rebuild is due, the binning loops (serial) run over empty ranges and no row is touched.
 - Skin 0: any motion triggers a rebuild: the list then holds exactly the touching pairs of each step.
 - A grain with more than ``entries`` neighbours raises the overflow flag (and records the largest count
   seen); its extra neighbours are not listed, so the run-time guard must stop the run (guards.py).
-- Order: each row is kept sorted by (``order_cell[j]``, j), the cell of j in the engine's order grid (cells of
+- Order: each row is kept sorted by (cell of j, j), the cell of j at the current positions in the order grid (cells of
   one largest diameter: the grid the engine used before it had a list) and its id, so that a grain sums its
   contact forces in the same order whatever the skin and whenever the list was built.  A build sorts every
   row; between builds a grain that changes order cell marks the rows that list it (``mark_rows``: the list is
@@ -57,17 +57,22 @@ class VerletList:
             self.state[S_NEED] = 1      # every writer writes 1: a benign race
 
     @ti.func
-    def sort_row(self, i, order_cell: ti.template()):
-        """Insertion sort of row i by (order_cell[j], j)."""
+    def order_key(self, j, x, order_grid: ti.template(), nz_order):
+        """(cell of grain j in the order grid, j) as one integer."""
+        c = order_grid.cell_index(order_grid.cell_coords_clamped(x[j], nz_order))
+        return ti.cast(c, ti.i64) * ti.cast(x.shape[0], ti.i64) + j
+
+    @ti.func
+    def sort_row(self, i, x, order_grid: ti.template(), nz_order):
+        """Insertion sort of row i by (order cell of j at the current positions, j)."""
         cnt = self.count[i]
-        stride = ti.cast(order_cell.shape[0], ti.i64)
         for a in range(1, cnt):
             j = self.nbr[i, a]
-            kj = ti.cast(order_cell[j], ti.i64) * stride + j
+            kj = self.order_key(j, x, order_grid, nz_order)
             b = a - 1
             while b >= 0:
                 jb = self.nbr[i, b]
-                if ti.cast(order_cell[jb], ti.i64) * stride + jb <= kj:
+                if self.order_key(jb, x, order_grid, nz_order) <= kj:
                     break
                 self.nbr[i, b + 1] = jb
                 b -= 1
@@ -80,42 +85,48 @@ class VerletList:
             self.dirty[self.nbr[i, k]] = 1      # every writer writes 1: a benign race
 
     @ti.func
-    def update(self, x, radius, n, nz, order_grid: ti.template(), order_cell: ti.template(), nz_order,
-               ordered: ti.template()):
-        """``order_cell[i]``: grain i's cell in ``order_grid`` (lowest ``nz_order`` layers), refreshed for
-        every grain at a rebuild (the engine keeps it current between rebuilds).  ``ordered``: sort the rows."""
-        go = self.state[S_NEED]
+    def begin(self, x, n, nz, go):
+        """Top of the step kernel: if a rebuild is due (go = state[S_NEED] read by the caller), bin the grains;
+        each grain's row is then rebuilt inside the force loop (``build_row``), so that a step without a
+        rebuild runs no extra parallel loop (each costs a thread-pool round trip)."""
         self.grid.build(x, n * go, nz * go)
-        skin = self.geo[0]
         if go != 0:
             self.state[S_LAST_MAX] = 0
-        for i in range(n * go):
-            order_cell[i] = order_grid.cell_index(order_grid.cell_coords_clamped(x[i], nz_order))
-        for i in range(n * go):
-            xi = x[i]
-            ri = radius[i]
-            cnt = 0
-            c = self.grid.cell_coords_clamped(xi, nz)
-            for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
-                lo, hi = self.grid.row_range(c, dy, dz, nz)
-                for kk in range(lo, hi):
-                    j = self.grid.sorted_id[kk]
-                    if j != i:
-                        d = xi - x[j]
-                        rc = ti.cast(ri + radius[j], ti.f64) + skin
-                        if d.dot(d) < rc * rc:
-                            if cnt < self.entries:
-                                self.nbr[i, cnt] = j
-                            cnt += 1
-            if cnt > self.entries:
-                self.state[S_OVERFLOW] = 1
-                ti.atomic_max(self.state[S_MAX], cnt)
-            ti.atomic_max(self.state[S_LAST_MAX], cnt)
-            self.count[i] = ti.min(cnt, self.entries)
-            self.x_ref[i] = xi
-            self.dirty[i] = 0
-            if ti.static(ordered):
-                self.sort_row(i, order_cell)
+
+    @ti.func
+    def build_row(self, i, x, radius, nz, order_grid: ti.template(), order_cell: ti.template(), nz_order,
+                  ordered: ti.template()):
+        """Row i from the 27 cells around grain i; ``order_cell[i]`` := grain i's order cell."""
+        xi = x[i]
+        ri = radius[i]
+        skin = self.geo[0]
+        cnt = 0
+        c = self.grid.cell_coords_clamped(xi, nz)
+        for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
+            lo, hi = self.grid.row_range(c, dy, dz, nz)
+            for kk in range(lo, hi):
+                j = self.grid.sorted_id[kk]
+                if j != i:
+                    d = xi - x[j]
+                    rc = ti.cast(ri + radius[j], ti.f64) + skin
+                    if d.dot(d) < rc * rc:
+                        if cnt < self.entries:
+                            self.nbr[i, cnt] = j
+                        cnt += 1
+        if cnt > self.entries:
+            self.state[S_OVERFLOW] = 1
+            ti.atomic_max(self.state[S_MAX], cnt)
+        ti.atomic_max(self.state[S_LAST_MAX], cnt)
+        self.count[i] = ti.min(cnt, self.entries)
+        self.x_ref[i] = xi
+        self.dirty[i] = 0
+        order_cell[i] = order_grid.cell_index(order_grid.cell_coords_clamped(xi, nz_order))
+        if ti.static(ordered):
+            self.sort_row(i, x, order_grid, nz_order)
+
+    @ti.func
+    def end(self, go):
+        """After the force loop, before the integration (which may request the next rebuild)."""
         if go != 0:
             self.state[S_BUILDS] += 1
             self.state[S_NEED] = 0
