@@ -172,9 +172,9 @@ def run_all(specs: list[RunSpec], root: Path, jobs: int | None = None, threads: 
         else:
             todo.append(s)
     total = len(specs)
-    for o in results.values():
+    for k, o in enumerate(results.values(), 1):
         if on_done:
-            on_done(o, len(results), total)
+            on_done(o, k, total)
     if todo:
         log(f"study: {len(results)} of {total} runs already done under {root}/, {len(todo)} to run"
             + (f" on the Dask scheduler {scheduler}" if scheduler else ""))
