@@ -443,7 +443,8 @@ def plots(root: Path, ens_by: dict, expo, pour, done):
         for o in done:
             meta = dict(o.spec.meta)
             h = o.summary["protocol"]["pour_height_m"]
-            if not any(p["scene"] == meta["scene_name"] and p["pour_height_m"] == h for p in pour):
+            if meta.get("reading") != "as_poured" or not any(
+                    p["scene"] == meta["scene_name"] and p["pour_height_m"] == h for p in pour):
                 continue
             lv = read_levels(o.out)
             ax.plot([r["m_t_kg"] * 1e3 for r in lv], [r["m_a_kg"] * 1e3 for r in lv], marker=".",
