@@ -420,8 +420,15 @@ def plots(root: Path, ens_by: dict, expo, pour, done):
             fig.tight_layout()
             fig.savefig(root / "readings.png", dpi=110)
             plt.close(fig)
-    prof = [(o, _profile(o.out)) for o in done if dict(o.spec.meta).get("group") == "main" and o.spec.seed == 0]
-    prof = [(o, p) for o, p in prof if p]
+    prof, seen = [], set()          # per scene and reading, the lowest seed that has a profile
+    for o in sorted(done, key=lambda o: o.spec.seed):
+        meta = dict(o.spec.meta)
+        key = (meta.get("scene_name"), meta.get("reading"))
+        if meta.get("group") == "main" and key not in seen:
+            p = _profile(o.out)
+            if p:
+                prof.append((o, p))
+                seen.add(key)
     if prof:
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for o, p in prof:
@@ -433,7 +440,7 @@ def plots(root: Path, ens_by: dict, expo, pour, done):
         ax.set_xlabel("wall contacts: mean abs(f_t) / (mu_w f_n)  (1 = at the Coulomb limit)")
         ax.set_ylabel("depth below the free surface [mm]")
         ax.set_xlim(0, 1.05)
-        ax.set_title("friction mobilisation at the wall (last level, seed 0)")
+        ax.set_title("friction mobilisation at the wall (last level, one seed)")
         ax.legend(fontsize=6)
         fig.tight_layout()
         fig.savefig(root / "mobilisation.png", dpi=110)
