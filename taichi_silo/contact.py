@@ -15,13 +15,17 @@ clamped at zero (no attraction) exactly as in the original linear law.
   zeta = -beta = -ln e / sqrt(ln^2 e + pi^2).
 - Tangential history (both laws, Cundall-Strack): the stored displacement is rotated into the current
   tangent plane keeping its length, incremented by v_t dt, and rescaled at the Coulomb limit |F_t| = mu F_n.
-- ``rolling_torque``: constant-torque rolling resistance |M_r| = mu_r R* F_n opposing the relative rolling
-  angular velocity (w_i - w_j without its twist part along n), limited so that one step cannot reverse that
-  velocity (so a grain comes to rest instead of chattering).
+- ``rolling_torque``: elastic-plastic spring-dashpot rolling resistance (Ai et al. 2011, type C): a rolling
+  spring k_r = k_t R*^2 on the accumulated relative rolling angle (history per contact, rotated into the
+  tangent plane like the tangential spring), a dashpot at damping ratio ETA_R on the relative rolling spin
+  (w_i - w_j without its twist part along n), and the plastic limit |M_r| <= mu_r R* F_n.  Rolling, the torque
+  is the constant mu_r R* F_n; at rest the spring holds the torque the packing needs (up to the limit), so a
+  packing comes to rest instead of chattering as a per-contact constant torque does (docs/stability.md).
 """
 import taichi as ti
 
 SQRT_5_6 = 0.9128709291752769
+ETA_R = 0.3      # damping ratio of the rolling spring-dashpot (Ai et al. 2011 use 0.3)
 
 
 @ti.func
@@ -87,13 +91,32 @@ def hertz_force(n, delta, v_c, m_eff, r_eff, e_star, g_star, zeta, mu, s, dt, ca
 
 
 @ti.func
-def rolling_torque(n, w_rel, f_n, mu_r, r_eff, inv_inertia_sum, dt):
-    """Torque on grain i; the partner receives the opposite torque."""
+def rolling_torque(n, w_rel, theta, f_n, mu_r, r_eff, k_t, inv_i_roll, dt):
+    """Elastic-plastic spring-dashpot rolling resistance (Ai, Chen, Rotter & Ooi 2011, type C, damping off at
+    full mobilisation).
+
+    ``w_rel``: w_i - w_j (a wall: w_i); its twist part along ``n`` is removed, giving w_r.  ``theta``: the
+    stored rolling angle of the contact (history, like the tangential spring), rotated into the current
+    tangent plane keeping its length, then incremented by w_r dt.  Spring torque M_k = -k_r theta with
+    k_r = k_t R*^2, capped at |M_k| <= mu_r R* F_n (at the cap theta is shortened to |theta| = M_max / k_r:
+    plastic rolling); dashpot M_d = -c_r w_r, c_r = 2 ETA_R sqrt(k_r I_r) with Ai's rolling inertia
+    1/I_r = ``inv_i_roll`` = 1/(I_i + m_i r_i^2) + 1/(I_j + m_j r_j^2) (a wall: the grain's term only), only while
+    the spring is below its cap.  Returns (M_k + M_d on grain i, new theta); the partner receives the opposite
+    torque (every input changes sign or is symmetric in i and j)."""
     w_r = w_rel - w_rel.dot(n) * n
-    w_len = w_r.norm()
-    torque = ti.Vector([0.0, 0.0, 0.0], dt=float)
-    if w_len > 0.0:
-        m_max = mu_r * r_eff * ti.max(f_n, 0.0)
-        m_stop = w_len / (inv_inertia_sum * dt)
-        torque = -ti.min(m_max, m_stop) / w_len * w_r
-    return torque
+    th_len = theta.norm()
+    th_p = theta - theta.dot(n) * n
+    tp_len = th_p.norm()
+    if tp_len > 0.0:
+        th_p *= th_len / tp_len
+    th_new = th_p + w_r * dt
+    k_r = k_t * r_eff * r_eff
+    m_max = mu_r * r_eff * ti.max(f_n, 0.0)
+    torque = -k_r * th_new
+    m_len = torque.norm()
+    if m_len > m_max:       # full mobilisation: constant torque, no dashpot
+        torque *= m_max / m_len
+        th_new = -torque / k_r
+    else:
+        torque -= 2.0 * ETA_R * ti.sqrt(k_r / inv_i_roll) * w_r
+    return torque, th_new

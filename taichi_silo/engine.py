@@ -23,8 +23,9 @@ Contact laws (taichi_silo/contact.py, PHYSICS.md section 3): ``[contact] law`` p
 Hertz-Mindlin with Tsuji damping at compile time; both share the Cundall-Strack tangential history (rotated
 into the current tangent plane each step, truncated at the Coulomb limit).  Effects (docs/effects.md) are
 Python attributes read with ``ti.static``: friction per contact type, rotation (only when something exerts a
-torque), rolling resistance, an attraction cap, background drag, a tilted gravity (tests) and the wall-force
-sensors; an effect that is off generates no code and allocates no field.
+torque), rolling resistance (elastic-plastic rolling spring, a rolling angle per contact slot), an
+attraction cap, background drag, a tilted gravity (tests) and the wall-force sensors; an effect that is off
+generates no code and allocates no field.
 """
 
 import numpy as np
@@ -72,6 +73,8 @@ class Engine:
         self.wall_friction = bool(fx.wall_friction)
         self.base_friction = bool(fx.base_friction)
         self.rolling = bool(fx.rolling_resistance)
+        # per-contact slots (partner ids) hold the tangential spring and/or the rolling angle
+        self.history = self.grain_friction or self.rolling
         # rotation only where something can turn a grain: a normal force alone exerts no torque on a sphere
         self.rotation = bool(fx.rotation) and (self.grain_friction or self.wall_friction or self.base_friction
                                                or self.rolling)
@@ -98,10 +101,15 @@ class Engine:
             self.w = ti.Vector.field(3, float, n)
             self.tq = ti.Vector.field(3, float, n)
             self.inv_inertia = ti.field(float, n)
-        if self.grain_friction:
+        if self.history:
             self.partner = ti.field(ti.i32, (n, self.slots))
-            self.spring = ti.Vector.field(3, float, (n, self.slots))
             self.slot_count = ti.field(ti.i32, n)
+        if self.grain_friction:
+            self.spring = ti.Vector.field(3, float, (n, self.slots))
+        if self.rolling:       # rolling angle per contact (elastic-plastic rolling spring, contact.py)
+            self.roll = ti.Vector.field(3, float, (n, self.slots))
+            self.roll_wall = ti.Vector.field(3, float, n)
+            self.roll_base = ti.Vector.field(3, float, n)
         if self.wall_friction:
             self.spring_wall = ti.Vector.field(3, float, n)
         if self.base_friction:
@@ -109,6 +117,8 @@ class Engine:
         # template arguments of _wall; read only where the matching friction switch is on
         self._spring_wall = self.spring_wall if self.wall_friction else self.x
         self._spring_base = self.spring_base if self.base_friction else self.x
+        self._roll_wall = self.roll_wall if self.rolling else self.x
+        self._roll_base = self.roll_base if self.rolling else self.x
         self.par = ti.field(float, P_COUNT)
         self.diag = ti.field(ti.f64, D_COUNT)
         self.sums = ti.field(ti.f64, 4)
@@ -170,8 +180,11 @@ class Engine:
             self.v[i] = ti.Vector([vel[k, 0], vel[k, 1], vel[k, 2]], dt=float)
             if ti.static(self.rotation):
                 self.w[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
-            if ti.static(self.grain_friction):
+            if ti.static(self.history):
                 self.slot_count[i] = 0
+            if ti.static(self.rolling):
+                self.roll_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                self.roll_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if ti.static(self.wall_friction):
                 self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if ti.static(self.base_friction):
@@ -327,8 +340,18 @@ class Engine:
         return force, s_new, f_n
 
     @ti.func
+    def _k_t(self, delta, r_eff, k_n, pair: ti.template()):
+        """Tangential stiffness of the scene's law (the rolling spring is k_t R*^2)."""
+        k_t = 0.0
+        if ti.static(self.hertz):
+            k_t = 8.0 * self.par[P_GSTAR + pair] * ti.sqrt(r_eff * delta)
+        else:
+            k_t = self.par[P_KT] * k_n
+        return k_t
+
+    @ti.func
     def _wall(self, i, nrm, delta, vi, wi, ri, mi, pair: ti.template(), spring: ti.template(),
-              friction: ti.template(), dt):
+              friction: ti.template(), roll: ti.template(), dt):
         """Force and torque on grain i from a wall (side or base) it overlaps by delta > 0."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
@@ -338,14 +361,19 @@ class Engine:
         s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
         if ti.static(friction):
             s_old = spring[i]
-        force, s_new, f_n = self._law(nrm, delta, v_c, mi, ri, kna * 2.0 * ri + knb, pair, s_old, dt, friction)
+        k_n = kna * 2.0 * ri + knb
+        force, s_new, f_n = self._law(nrm, delta, v_c, mi, ri, k_n, pair, s_old, dt, friction)
         if ti.static(friction):
             spring[i] = s_new
         tq = ti.Vector([0.0, 0.0, 0.0], dt=float)
         if ti.static(self.rotation):
             tq = (-ri * nrm).cross(force)
             if ti.static(self.rolling):
-                tq += rolling_torque(nrm, wi, f_n, self.par[P_MUR + pair], ri, self.inv_inertia[i], dt)
+                m_r, th_new = rolling_torque(nrm, wi, roll[i], f_n, self.par[P_MUR + pair], ri,
+                                             self._k_t(delta, ri, k_n, pair),
+                                             1.0 / (1.0 / self.inv_inertia[i] + mi * ri * ri), dt)
+                roll[i] = th_new
+                tq += m_r
         return force, tq
 
     @ti.func
@@ -368,7 +396,7 @@ class Engine:
             ovl = 0.0
             old_count = 0
             new_count = 0
-            if ti.static(self.grain_friction):
+            if ti.static(self.history):
                 old_count = self.slot_count[i]
                 new_count = old_count
             # contacts are summed in the order of (cell of j now, j) (neighbours.py keeps each row so), as a
@@ -398,17 +426,28 @@ class Engine:
                     if ti.static(self.rotation):
                         v_c -= (ri * wi + rj * self.w[j]).cross(nrm)
                     s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    th_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     slot = -1
-                    if ti.static(self.grain_friction):
+                    if ti.static(self.history):
                         for k in range(old_count):
                             if self.partner[i, k] == j:
                                 slot = k
-                                s_old = self.spring[i, k]
+                                if ti.static(self.grain_friction):
+                                    s_old = self.spring[i, k]
+                                if ti.static(self.rolling):
+                                    th_old = self.roll[i, k]
                                 break
                     r_eff = ri * rj / rs
                     force, s_new, f_n = self._law(nrm, delta, v_c, m_eff, r_eff, k_n, GG, s_old, dt,
                                                   self.grain_friction)
-                    if ti.static(self.grain_friction):
+                    th_new = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    m_r = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    if ti.static(self.rolling):
+                        m_r, th_new = rolling_torque(nrm, wi - self.w[j], th_old, f_n, self.par[P_MUR + GG],
+                                                     r_eff, self._k_t(delta, r_eff, k_n, GG),
+                                                     1.0 / (1.0 / self.inv_inertia[i] + mi * ri * ri)
+                                                     + 1.0 / (1.0 / self.inv_inertia[j] + mj * rj * rj), dt)
+                    if ti.static(self.history):
                         if slot < 0:
                             if new_count < self.slots:
                                 slot = new_count
@@ -417,21 +456,26 @@ class Engine:
                             new_count += 1
                         if slot >= 0:
                             self.partner[i, slot] = -(j + 2)   # mark: seen this step
-                            self.spring[i, slot] = s_new
+                            if ti.static(self.grain_friction):
+                                self.spring[i, slot] = s_new
+                            if ti.static(self.rolling):
+                                self.roll[i, slot] = th_new
                     fi += force
                     if ti.static(self.rotation):
                         ti_ += (-ri * nrm).cross(force)
                         if ti.static(self.rolling):
-                            ti_ += rolling_torque(nrm, wi - self.w[j], f_n, self.par[P_MUR + GG], r_eff,
-                                                  self.inv_inertia[i] + self.inv_inertia[j], dt)
-            if ti.static(self.grain_friction):
+                            ti_ += m_r
+            if ti.static(self.history):
                 # keep the slots seen this step, in order; contacts that ended are freed
                 w_ = 0
                 for k in range(ti.min(new_count, self.slots)):
                     p = self.partner[i, k]
                     if p < -1:
                         self.partner[i, w_] = -p - 2
-                        self.spring[i, w_] = self.spring[i, k]
+                        if ti.static(self.grain_friction):
+                            self.spring[i, w_] = self.spring[i, k]
+                        if ti.static(self.rolling):
+                            self.roll[i, w_] = self.roll[i, k]
                         w_ += 1
                 self.slot_count[i] = w_
             # side wall: inner surface of the cylinder of radius R
@@ -442,11 +486,14 @@ class Engine:
                 nrm = ti.Vector([-xi[0] / rho, -xi[1] / rho, 0.0], dt=float)
                 fw, tw = self._wall(i, nrm, delta_w, vi, wi, ri, mi, GW,
                                     self._spring_wall,
-                                    self.wall_friction, dt)
+                                    self.wall_friction, self._roll_wall, dt)
                 ti_ += tw
                 ovl = ti.max(ovl, delta_w / ri)
-            elif ti.static(self.wall_friction):
-                self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            else:
+                if ti.static(self.wall_friction):
+                    self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                if ti.static(self.rolling):
+                    self.roll_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             # base plate at z = z_base, normal +z
             delta_b = ti.cast(ri - (xi[2] - z_base), float)
             fb = ti.Vector([0.0, 0.0, 0.0], dt=float)
@@ -454,11 +501,14 @@ class Engine:
                 nrm = ti.Vector([0.0, 0.0, 1.0], dt=float)
                 fb, tb = self._wall(i, nrm, delta_b, vi, wi, ri, mi, GB,
                                     self._spring_base,
-                                    self.base_friction, dt)
+                                    self.base_friction, self._roll_base, dt)
                 ti_ += tb
                 ovl = ti.max(ovl, delta_b / ri)
-            elif ti.static(self.base_friction):
-                self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            else:
+                if ti.static(self.base_friction):
+                    self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                if ti.static(self.rolling):
+                    self.roll_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             self.f[i] = fi + fw + fb
             if ti.static(self.sensors):
                 self.base_fz[i] = ti.cast(fb[2], ti.f64)

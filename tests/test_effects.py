@@ -268,7 +268,9 @@ def test_incline_roll_or_slide(ti_f64, ratio):
 
 
 def test_rolling_resistance_stops_grain_at_predicted_time(ti_f64):
-    """Constant torque mu_r R F_n on a grain rolling at v0: v' = -(5/7) mu_r g, at rest at 7 v0 / (5 mu_r g)."""
+    """A grain rolling at v0: the rolling spring reaches its limit at theta = mu_r m g / (k_t r) (4e-5 rad,
+    within the first step at v0 / r) and then exerts the constant torque mu_r R F_n (docs/effects.md):
+    v' = -(5/7) mu_r g, at rest at 7 v0 / (5 mu_r g)."""
     mu, mu_r, v0, d, dt = 0.5, 0.1, 0.05, 0.004, 1e-5
     scene = scene_for(law="linear", d=d, E=1e6, e=0.5, mu=mu, mu_r=mu_r, grav=True, bf=True, rot=True,
                       roll=True, D=0.6, H=0.1)
@@ -301,6 +303,27 @@ def test_newton_third_law_in_a_packing(ti_f64, law):
         f = eng.forces(n)
         assert np.abs(f.sum(0)).max() <= 1e-12 * np.abs(f).sum()
     assert np.abs(f).sum() > 0
+
+
+def test_rolling_torques_cancel_pairwise(ti_f64):
+    """Rolling resistance alone (no friction) in a packing of 64 spinning grains away from the walls: the only
+    torques are the rolling springs and dashpots, each contact's two sides equal and opposite (contact.py:
+    every input changes sign or is symmetric in i, j), so the torques sum to zero to round-off; rolling without
+    grain friction still keeps per-contact history slots."""
+    rng = np.random.default_rng(1)
+    d, n = 0.004, 64
+    scene = scene_for(law="linear", n=n, d=d, E=1e7, e=0.5, mu=0.4, mu_r=0.3, gf=False, rot=True, roll=True,
+                      D=0.2, H=0.2)
+    _, eng = build(scene)
+    assert not eng.grain_friction and eng.history
+    g = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.97 * d
+    x = g + rng.uniform(-0.02, 0.02, g.shape) * d + [0, 0, 0.05]
+    place(eng, x, rng.normal(0, 0.05, x.shape), rng.normal(0, 20, x.shape))
+    for _ in range(5):
+        eng.step(n, 1e-6, 10)
+        tq = eng.tq.to_numpy()[:n]
+        assert np.abs(tq.sum(0)).max() <= 1e-12 * np.abs(tq).sum()
+    assert np.abs(tq).sum() > 0 and eng.slot_count.to_numpy()[:n].max() > 0
 
 
 def run_column(scene, steps=3000):

@@ -90,6 +90,17 @@ def elastic_energy(engine, model, n):
         e += 0.5 * float((kt * k_w * (engine.spring_wall.to_numpy()[:n] ** 2).sum(1)).sum())
     if engine.base_friction:
         e += 0.5 * float((kt * k_w * (engine.spring_base.to_numpy()[:n] ** 2).sum(1)).sum())
+    if engine.rolling:          # rolling springs 1/2 k_t R*^2 |theta|^2 (contact.rolling_torque)
+        count = engine.slot_count.to_numpy()[:n]
+        partner = engine.partner.to_numpy()[:n]
+        roll = engine.roll.to_numpy()[:n]
+        for i in range(n):
+            for s in range(count[i]):
+                j = partner[i, s]
+                r_eff = r[i] * r[j] / (r[i] + r[j])
+                e += 0.25 * kt * model.k_n(r[i] + r[j]) * r_eff ** 2 * float((roll[i, s] ** 2).sum())
+        for th in (engine.roll_wall, engine.roll_base):
+            e += 0.5 * float((kt * k_w * r ** 2 * (th.to_numpy()[:n] ** 2).sum(1)).sum())
     return e
 
 
@@ -604,16 +615,16 @@ def rolling_scene(mu_r, **kw):
 
 
 @pytest.mark.parametrize("mu_r", [0.6, 5.0])
-def test_rolling_resistance_large_never_reverses_the_spin(ti_f64, mu_r):
+def test_rolling_resistance_large_stops_a_grain_at_the_closed_form_time(ti_f64, mu_r):
     """A grain rolling on the base at v0 = 5 cm/s with rolling friction 12x (mu_r = 0.6) and 100x (mu_r = 5)
-    Boac's 0.05, mu = 0.5.  The torque |M_r| = mu_r R F_n is capped at |w_r| / ((1/I_i + 1/I_j) dt), the torque
-    that stops the relative rolling spin in one step, so a single contact can only bring the spin to zero,
-    never reverse it: w_y >= 0 at every step until it stops, and the energy (E_kin with rotation, E_pot,
-    springs) never rises.  Rolling without slip needs the friction force (5/7) mu_r F_n (m v' = F,
-    I w' = -M_r - r F, v' = r w'), so mu_r <= 1.4 mu: mu_r = 0.6 rolls and stops at t = 7 v0 / (5 mu_r g).
-    mu_r = 5 > 1.4 mu: it slides from the start; the spin falls faster than v / r and is then held at zero
-    (mu_r > mu: the rolling torque can cancel the friction torque), so v falls at mu g and stops at
-    t = v0 / (mu g).  Both end at rest."""
+    Boac's 0.05, mu = 0.5.  The elastic-plastic rolling spring (docs/effects.md) is at its limit while the
+    grain rolls, so the torque is the constant mu_r R F_n.  Rolling without slip needs the friction force
+    (5/7) mu_r F_n (m v' = F, I w' = -M_r - r F, v' = r w'), so mu_r <= 1.4 mu: mu_r = 0.6 rolls and stops at
+    t = 7 v0 / (5 mu_r g).  mu_r = 5 > 1.4 mu: it slides from the start; the spin falls faster than v / r and
+    is then held near zero by the spring (mu_r > mu: the rolling torque can cancel the friction torque), so v
+    falls at mu g and stops at t = v0 / (mu g).  Before the stop the spin turns back by at most the elastic
+    rebound of the springs, the energy (E_kin with rotation, E_pot, normal and rolling springs) never rises by
+    more than the tangential spring can hold, and both end at rest."""
     mu, v0 = 0.5, 0.05
     scene = rolling_scene(mu_r, n=1, mu=mu, mu_w=mu, mu_b=mu, e=0.5, D=0.6, H=0.1)
     model, engine = engine_for(scene)
@@ -623,24 +634,34 @@ def test_rolling_resistance_large_never_reverses_the_spin(ti_f64, mu_r):
     t_stop = 7 * v0 / (5 * mu_r * G) if mu_r <= 1.4 * mu else v0 / (mu * G)
     k = model.k_n(2 * r)
 
-    def energy():      # E_kin (with rotation) + E_pot + the normal spring on the base
+    k_r = model.kt_ratio * k * r ** 2          # the rolling spring on the base, k_t R*^2 with R* = r
+
+    def energy():      # E_kin (with rotation) + E_pot + the normal spring and the rolling spring on the base
         d = engine.diagnostics(1)
-        return d["e_kin"] + d["e_pot"] + 0.5 * k * max(r - engine.positions(1)[0, 2], 0.0) ** 2
+        return (d["e_kin"] + d["e_pot"] + 0.5 * k * max(r - engine.positions(1)[0, 2], 0.0) ** 2
+                + 0.5 * k_r * float((engine.roll_base.to_numpy()[0] ** 2).sum()))
     # the stuck tangential spring stores at most (mu m g)^2 / (2 k_t) (its force is capped at mu F_n): energy
     # may move into and out of it, no more may appear
     slack = (mu * m * G) ** 2 / (2 * model.kt_ratio * k)
+    # the rolling spring stores at most M_max^2 / (2 k_r) = (mu_r m g)^2 / (2 k_t); released, it can turn the
+    # grain back by at most the spin that energy (and the tangential spring's) gives its inertia I = 0.4 m r^2
+    w_back = math.sqrt(2 * ((mu_r * m * G) ** 2 / (2 * model.kt_ratio * k) + slack) / (0.4 * m * r ** 2))
     e_prev = energy()
     stopped = None
-    for step in range(int(1.5 * t_stop / DT)):
+    w_min = 0.0
+    for step in range(int(2 * t_stop / DT)):     # the elastic rocking after the stop decays by 2 t_stop
         engine.step(1, DT, 1)
         v, w = engine.velocities(1), engine.spins(1)
         if stopped is None:     # after the stop the stuck tangential spring may rock it by 1e-3 v0 / r
-            assert w[0, 1] >= 0.0, f"spin reversed at step {step}"
+            w_min = min(w_min, w[0, 1])
+            assert w[0, 1] >= -w_back, f"spin reversed by more than the elastic rebound at step {step}"
         e = energy()
         assert e <= e_prev + slack, f"energy rose by {e - e_prev:.3g} J at step {step}"
         e_prev = min(e, e_prev)
         if stopped is None and v[0, 0] < 1e-3 * v0:
             stopped = (step + 1) * DT
+    print(f"mu_r = {mu_r}: stopped at {stopped:.5g} s (closed form {t_stop:.5g}), least spin {w_min:.3g} rad/s, "
+          f"elastic bound {-w_back:.3g} rad/s, v0 / r = {v0 / r:.3g} rad/s")
     assert stopped == pytest.approx(t_stop, rel=0.05)
     assert abs(engine.velocities(1)[0, 0]) < 1e-3 * v0 and abs(engine.spins(1)[0, 1]) * r < 1e-3 * v0
     assert_sane(engine, model, 1)
@@ -663,18 +684,19 @@ def test_rolling_resistance_large_in_a_packing_keeps_energy_bounded(ti_f64, pour
     assert d["max_overlap_ratio"] < 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="each contact caps its rolling torque at the one that stops its own "
-                   "relative spin in one step; a grain with Z contacts sums Z such torques and can overshoot "
-                   "(reverse its spin), so a packing with large mu_r keeps a steady chatter (E_kin 3.5e-8 J at "
-                   "mu_r = 1, 3.3e-9 J at 0.3, 4e-11 J without rolling resistance); needs the cap shared among "
-                   "a grain's contacts (contact.py / engine.py, docs/stability.md section 6)")
 def test_rolling_resistance_large_lets_a_packing_come_to_rest(ti_f64, poured):
+    """The poured packing with mu_r = 1 on every contact for 0.12 s comes to rest: the rolling spring holds the
+    torque each contact needs (up to mu_r R* F_n) and its dashpot damps the rocking, so nothing chatters.
+    Measured: E_kin 3e-22 J (E_kin / E_pot 2e-19); the constant-torque model that this replaced kept 3.5e-8 J,
+    and without rolling resistance the packing keeps 4e-11 J (free spin and rolling, docs/stability.md)."""
     scene = rolling_scene(1.0, **PACK)
     model, engine = engine_for(scene)
     n = poured["n"]
     place(engine, poured["x"], poured["v"], poured["w"])
     engine.step(n, PACK["dt"], 6000)
-    assert engine.diagnostics(n)["e_kin"] < 1e-9    # without rolling resistance: 4e-11 J
+    d = assert_sane(engine, model, n, what="mu_r = 1")
+    assert d["e_kin"] < 1e-15
+    assert np.abs(engine.spins(n)).max() * model.radius[:n].max() < 1e-7   # surface speeds (measured 4e-9 m/s)
 
 
 # ================================================================================ Hertz-Mindlin time step
