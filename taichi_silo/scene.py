@@ -144,8 +144,9 @@ class Effects:
                               "[pairs.grain_base] friction)")
     rotation: bool = key(True, doc="grain rotation (needed by any friction and by rolling_resistance; "
                          "allocated only when one of them is on)")
-    rolling_resistance: bool = key(False, doc="constant-torque rolling resistance |M_r| <= mu_r R* F_n "
-                                   "(coefficient: rolling_friction); needs rotation")
+    rolling_resistance: bool = key(False, doc="elastic-plastic rolling resistance (Ai et al. 2011 type C: "
+                                   "rolling spring k_t R*^2, limit |M_r| <= mu_r R* F_n; coefficient: "
+                                   "rolling_friction); needs rotation")
     attraction_cap: float = key(0.0, unit="N", doc="largest attractive (pulling) normal force a damped contact "
                                 "may exert at its end; 0 clamps F_n >= 0 (no attraction)", check=_nonneg)
     air_drag: float = key(0.0, unit="1/s", doc="background drag F = -air_drag m v on every grain (0 = off)",
