@@ -129,7 +129,7 @@ def run(args) -> int:
             print(f"[{i}/{n}] {describe(o)}", flush=True)
         outcomes = run_all(specs, root, jobs=args.jobs, threads=args.threads, scheduler=args.scheduler,
                            on_done=_report)
-    res = analyse(outcomes, root, command)
+    res = analyse(outcomes, root, command, planned=len(specs))
     print(res["report_text"])
     failed = [o for o in outcomes if o.status not in ("complete",)]
     if failed:
@@ -214,7 +214,7 @@ def scene_row(name: str, reading: str, outs: list) -> tuple[dict, dict]:
     return row, ens
 
 
-def analyse(outcomes: list, root: Path, command: str) -> dict:
+def analyse(outcomes: list, root: Path, command: str, planned: int | None = None) -> dict:
     root = Path(root)
     rows = [outcome_row(o) for o in outcomes]
     for o, r in zip(outcomes, rows):
@@ -248,7 +248,7 @@ def analyse(outcomes: list, root: Path, command: str) -> dict:
         plots(root, ens_by, expo, pour, done)
     except ImportError:  # pragma: no cover - matplotlib is a dependency; tables are the result
         pass
-    text = report(scene_rows, expo, pour, rows, command)
+    text = report(scene_rows, expo, pour, rows, command, planned)
     from ..output import write_atomic
     write_atomic(root / "report.md", text)
     return {"runs": rows, "scenes": scene_rows, "exponent": expo, "pour": pour, "report_text": text}
@@ -313,9 +313,11 @@ def _g(v, scale=1e3, fmt=".1f"):
     return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v * scale, fmt)
 
 
-def report(scene_rows, expo, pour, rows, command) -> str:
+def report(scene_rows, expo, pour, rows, command, planned=None) -> str:
     L = [f"# Janssen study", "", f"Command: `{command}`", "",
-         f"{sum(r['status'] == 'complete' for r in rows)} of {len(rows)} runs complete.", "",
+         f"{sum(r['status'] == 'complete' for r in rows)} of {planned or len(rows)} planned runs complete"
+         + (f" ({(planned or len(rows)) - len(rows)} not run yet)" if planned and planned > len(rows) else "")
+         + ".", "",
          "## Per scene and reading (pooled fit over seeds)", "",
          "| scene | reading | D/d | seeds | M_t max [g] | M_sat [g] | fit err [g] | seed std [g] | lambda/d | "
          "mu_w K fit | mu_w K (Jaky..Rankine) | M_t(95 %) / M_sat | rms resid / M_sat | max M_a/M_t |",
