@@ -30,5 +30,6 @@ def scene_keys_markdown() -> str:
             doc = md.get("doc", "")
             if md.get("choices"):
                 doc += f" (one of: {', '.join(md['choices'])})"
+            doc = doc.replace("|", "\\|")            # a literal | (as in |M_r|) would end the table cell
             rows.append(f"| [{name}] | {f.name} | {md.get('unit', '') or '-'} | {_default(f)} | {doc} |")
     return "\n".join(rows)
