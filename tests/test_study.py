@@ -252,3 +252,11 @@ def test_an_unreachable_scheduler_is_one_line(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res.stderr
     assert "--scheduler 127.0.0.1:9: cannot connect" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_an_edited_scene_file_is_a_new_run(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SMOKE.read_text())
+    a = RunSpec(str(p), 0, "f64", TINY, "x").run_id
+    p.write_text(SMOKE.read_text().replace("pour_height = 0.01", "pour_height = 0.015"))
+    assert RunSpec(str(p), 0, "f64", TINY, "x").run_id != a

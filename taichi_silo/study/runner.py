@@ -3,7 +3,8 @@
 A study is a list of ``RunSpec`` (scene, seed, precision, scene overrides, a label).  Each run is one
 ``python -m taichi_silo scene ...`` in a subprocess (Taichi initialises once per process, so runs cannot share
 one), writing ``ROOT/RUN_ID/`` (levels.csv, summary.json, spec.json, log.txt).  The run id is the label plus a
-hash of the spec, so a changed spec is a new run and never mistaken for a finished one.
+hash of the spec and of the scene file's text, so a changed spec or an edited scene is a new run and never
+mistaken for a finished one.
 
 - Resume: a run whose folder holds a ``summary.json`` with status ``complete`` or ``unstable`` (a guard stop is
   deterministic: running it again gives the same answer) and the same spec is not run again; an interrupted or
@@ -47,10 +48,12 @@ class RunSpec:
     meta: tuple = ()                            # (key, value) pairs carried into the results table
 
     def key(self) -> dict:
+        """What makes a run: the spec and the text of its scene file (so an edited scene is a new run)."""
         d = asdict(self)
         d.pop("meta")
         d.pop("label")
         d["overrides"] = list(self.overrides)
+        d["scene_sha1"] = _scene_sha1(self.scene)
         return d
 
     @property
@@ -69,6 +72,15 @@ class RunSpec:
         for o in self.overrides:
             a += ["--set", o]
         return a
+
+
+def _scene_sha1(scene: str) -> str:
+    """sha1 of the scene file's text ("" if it cannot be found here, e.g. on a Dask worker)."""
+    from ..cli import UsageError, resolve_scene
+    try:
+        return hashlib.sha1(Path(resolve_scene(scene)).read_bytes()).hexdigest()[:12]
+    except (UsageError, OSError):
+        return ""
 
 
 @dataclass
