@@ -179,11 +179,12 @@ def worker_ours(a) -> dict:
     eng.step(n, dt, warm)
     ti.sync()
     nb0 = eng.neighbour_stats()["neighbour_rebuilds"] if hasattr(eng, "neighbour_stats") else 0
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     eng.step(n, dt, a.steps)
     ti.sync()
-    el = time.perf_counter() - t2
-    out.update(steps=a.steps, loop_s=el, grain_steps_per_s=n * a.steps / el)
+    el, cpu = time.perf_counter() - t2, time.process_time() - c2
+    out.update(steps=a.steps, loop_s=el, grain_steps_per_s=n * a.steps / el, cpu_s=cpu,
+               cpu_grain_steps_per_s=n * a.steps / cpu if cpu > 0 else None)
     if hasattr(eng, "neighbour_stats"):
         st = eng.neighbour_stats()
         out.update(skin=st["neighbour_skin"], rebuilds=st["neighbour_rebuilds"] - nb0,
@@ -286,7 +287,12 @@ def worker_lammps(a) -> dict:
     import re
     m = re.findall(r"Per MPI rank memory allocation \(min/avg/max\) = ([0-9.]+) \| ([0-9.]+) \| ([0-9.]+)",
                    Path(r["log"]).read_text())
+    # CPU seconds of the measured loop from LAMMPS's own "X% CPU use with R MPI tasks x T OpenMP threads"
+    # (the last such line: the measured block) times the loop time and the task count
+    cpu = re.findall(r"([0-9.]+)% CPU use with (\d+) MPI tasks x (\d+) OpenMP", Path(r["log"]).read_text())
+    cpu_s = r["loop_s"] * float(cpu[-1][0]) / 100 * int(cpu[-1][1]) * int(cpu[-1][2]) if cpu else None
     out = dict(code="lammps", n=a.n, packing=a.packing, ranks=a.ranks, steps=r["steps"], loop_s=r["loop_s"],
+               cpu_s=cpu_s, cpu_grain_steps_per_s=a.n * r["steps"] / cpu_s if cpu_s else None,
                grain_steps_per_s=r["grain_steps_per_s"], wall_s=r["wall_s"], base_force_N=r["base_force_N"],
                wall_force_N=r["wall_force_N"], weight_N=r["weight_N"], version=r["lammps_version"],
                rss_kb=rss_kb(resource.RUSAGE_CHILDREN), lammps_mem_mb_max=float(m[-1][2]) if m else None,
@@ -305,7 +311,10 @@ def spawn(args: list[str], env=None, timeout=1800) -> dict:
 
 # ---------------------------------------------------------------------------------------------- driver
 def fmt(v, nd=2):
-    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+    """nd decimals; nd None: three significant digits."""
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.3g}" if nd is None else f"{v:.{nd}f}"
 
 
 def main(argv=None):
@@ -376,7 +385,8 @@ def main(argv=None):
                 nb = (f", {r['rebuilds']} list rebuilds, {r['list_per_grain']:.1f} listed/grain"
                       if "rebuilds" in r else "")
                 print(f"  {code:6s} {arg!s:3s} n={n:7d} {pk:5s}: {r['grain_steps_per_s']:.3e} grain-steps/s, "
-                      f"peak RSS {r['rss_kb'] / 1024:.0f} MB{nb}", flush=True)
+                      f"{fmt(r.get('cpu_grain_steps_per_s'), None)} per CPU-s, peak RSS {r['rss_kb'] / 1024:.0f} MB{nb}",
+                      flush=True)
             best = max((res[k]["grain_steps_per_s"] for k in res if k.startswith("lammps")), default=None)
             best_r = max((k for k in res if k.startswith("lammps")), key=lambda k: res[k]["grain_steps_per_s"],
                          default=None)
@@ -390,9 +400,13 @@ def main(argv=None):
                 row[f"ours_{p}_B_per_grain"] = o["rss_kb"] * 1024 / n
                 row[f"ours_{p}_marginal_B_per_grain"] = (o["rss_kb"] - o["rss_init_kb"]) * 1024 / n
                 row[f"ratio_{p}"] = o["grain_steps_per_s"] / best if best else None
+                row[f"ours_{p}_cpu"] = o.get("cpu_grain_steps_per_s")
+                l1 = res.get("lammps_r1", {}).get("cpu_grain_steps_per_s")
+                row[f"cpu_ratio_{p}"] = o["cpu_grain_steps_per_s"] / l1 if l1 and o.get("cpu_grain_steps_per_s") else None
             for r_ in ranks:
                 if f"lammps_r{r_}" in res:
                     row[f"lammps_r{r_}"] = res[f"lammps_r{r_}"]["grain_steps_per_s"]
+                    row[f"lammps_r{r_}_cpu"] = res[f"lammps_r{r_}"].get("cpu_grain_steps_per_s")
             if lmp and "lammps_r1" in res:
                 row["lammps_B_per_grain"] = res["lammps_r1"]["rss_kb"] * 1024 / n
                 row["lammps_own_estimate_B_per_grain"] = (res["lammps_r1"]["lammps_mem_mb_max"] or 0) * 2 ** 20 / n
@@ -468,6 +482,16 @@ def markdown(rows, precs, lmp) -> str:
         if lmp:
             c += [f"{r.get('lammps_B_per_grain', float('nan')):.0f}"]
         c += [fmt(r.get(f"ours_{precs[0]}_steps_per_rebuild"), 1)]
+        out.append("| " + " | ".join(c) + " |")
+    # per CPU-second (ours: process CPU time of the measured block; LAMMPS 1 rank: loop time x its reported
+    # CPU use): robust against other users' load, a measure of work per grain-step, not of parallel speed
+    h = "| N | packing | " + " | ".join(f"ours {p} [grain-steps per CPU-s]" for p in precs)
+    h += " | LAMMPS 1 rank [grain-steps per CPU-s] | " + " | ".join(f"CPU ratio {p}" for p in precs) if lmp else ""
+    out += ["", h + " |", "|" + "---|" * h.count("|")]
+    for r in rows:
+        c = [f"{r['n']}", r["packing"]] + [fmt(r.get(f"ours_{p}_cpu"), None) for p in precs]
+        if lmp:
+            c += [fmt(r.get("lammps_r1_cpu"), None)] + [fmt(r.get(f"cpu_ratio_{p}")) for p in precs]
         out.append("| " + " | ".join(c) + " |")
     return "\n".join(out)
 
