@@ -17,7 +17,7 @@ import pytest
 
 from taichi_silo.janssen import fit_janssen, fit_power_law, janssen_mass
 from taichi_silo.scene import SceneError, dump_toml, load_scene, parse_override, tomllib
-from taichi_silo.study.janssen import ensemble, plan, reach_fraction
+from taichi_silo.study.janssen import ensemble, material_rows, plan, reach_fraction
 from taichi_silo.study.runner import RunSpec, read_levels, run_all
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,6 +67,34 @@ def test_power_law_recovers_janssen_d_cubed():
         p, p_err, _, _ = fit_power_law(D, noisy, 0.03 * noisy)
         hits += abs(p - 3) <= 2 * p_err
     assert hits >= 0.9 * 200        # a 2-sigma interval covers ~95 %
+
+
+def _noisy_row(rng, material, m_sat, D=0.05, rho_b=750.0, noise=0.02):
+    """A scene row as the study builds it, from a one-seed fit of noisy Janssen data."""
+    m_t = np.linspace(0.05, 3.2 * m_sat, 17)
+    f = fit_janssen(m_t, janssen_mass(m_t, m_sat) + rng.normal(0, noise * m_sat, m_t.size))
+    R = D / 2
+    lam = f.m_sat / (rho_b * math.pi * R ** 2)
+    return {"material": material, "reading": "mobilised", "D_m": D, "seeds": 1, "m_sat_kg": f.m_sat,
+            "m_sat_err_kg": f.m_sat_err, "m_sat_seed_std_kg": float("nan"), "lambda_m": lam,
+            "mu_w_K_fit": R / (2 * lam)}
+
+
+def test_material_comparison_separates_different_m_sat_and_its_z_is_calibrated():
+    """Two materials in one tube: 20 % apart in M_sat (fit errors about 1 %) they are told apart, the smaller
+    M_sat named the stronger effect, the ratio recovered; with equal M_sat the z of the difference is a
+    standard normal over 400 noise draws (|z| >= 2 in about 5 % of them), so 'not separable' is honest."""
+    rng = np.random.default_rng(3)
+    rows = [_noisy_row(rng, "soybean", 0.100), _noisy_row(rng, "mungbean", 0.120),
+            _noisy_row(rng, "soybean", 0.125, D=0.055)]          # another tube: no pair
+    (m,) = material_rows(rows)
+    assert (m["material_a"], m["material_b"], m["D_m"]) == ("mungbean", "soybean", 0.05)
+    assert m["stronger"] == "soybean" and m["z"] < -2
+    assert m["m_sat_ratio_b_over_a"] == pytest.approx(0.100 / 0.120, abs=3 * m["m_sat_ratio_err"])
+    z = np.array([material_rows([_noisy_row(rng, "a", 0.1), _noisy_row(rng, "b", 0.1)])[0]["z"]
+                  for _ in range(400)])
+    assert abs(z.mean()) < 0.2 and z.std() == pytest.approx(1.0, rel=0.2)
+    assert 0.01 < np.mean(np.abs(z) >= 2) < 0.10
 
 
 def test_95_percent_of_saturation_at_three_m_sat():

@@ -242,16 +242,20 @@ def analyse(outcomes: list, root: Path, command: str, planned: int | None = None
     write_csv(root / "curves.csv", curves)
     expo = exponent_rows(scene_rows)
     write_csv(root / "exponent.csv", expo)
+    present = {r["material"] for r in scene_rows}
+    mats = material_rows(scene_rows, STUDY_MATERIALS if set(STUDY_MATERIALS) <= present else None)
+    write_csv(root / "materials.csv", mats)
     pour = pour_rows(done)
     write_csv(root / "pour_height.csv", pour)
     try:
         plots(root, ens_by, expo, pour, done)
     except ImportError:  # pragma: no cover - matplotlib is a dependency; tables are the result
         pass
-    text = report(scene_rows, expo, pour, rows, command, planned)
+    text = report(scene_rows, expo, pour, rows, command, planned, mats)
     from ..output import write_atomic
     write_atomic(root / "report.md", text)
-    return {"runs": rows, "scenes": scene_rows, "exponent": expo, "pour": pour, "report_text": text}
+    return {"runs": rows, "scenes": scene_rows, "exponent": expo, "pour": pour, "materials": mats,
+            "report_text": text}
 
 
 def exponent_rows(scene_rows: list[dict]) -> list[dict]:
@@ -271,6 +275,46 @@ def exponent_rows(scene_rows: list[dict]) -> list[dict]:
                     "exponent_err": p_err if len(D) > 2 else float("nan"), "prefactor": A,
                     "D_min_m": float(D.min()), "D_max_m": float(D.max()),
                     "consistent_with_3": bool(len(D) > 2 and abs(p - 3) <= 2 * p_err)})
+    return out
+
+
+def _sigma(r: dict) -> float:
+    """M_sat uncertainty of a scene row: the fit error and the seed spread (where there are >= 2 seeds)."""
+    sd = r["m_sat_seed_std_kg"]
+    return math.hypot(r["m_sat_err_kg"], sd if math.isfinite(sd) else 0.0)
+
+
+STUDY_MATERIALS = ("mungbean", "soybean")   # the study's comparison (the 4 mm scene is not a bean)
+
+
+def material_rows(scene_rows: list[dict], only: tuple | None = None) -> list[dict]:
+    """Two materials in the same tube and reading: M_sat of each (what the balance shows: the smaller M_sat, the
+    sooner M_a stops growing with the fill mass), their ratio with its propagated error and their difference in
+    combined standard errors (z); ``stronger`` names the material with the smaller M_sat when |z| >= 2, else
+    ``not separable``.  Also the Janssen lengths lambda = M_sat / (rho_b pi R^2), which take the bulk density
+    out (the effect per height of fill), and mu_w K from each fit.  ``only``: compare these materials only."""
+    out = []
+    by: dict = {}
+    for r in scene_rows:
+        if only is None or r["material"] in only:
+            by.setdefault((round(r["D_m"], 6), r["reading"]), []).append(r)
+    for (D, rd), rs in sorted(by.items()):
+        rs = sorted(rs, key=lambda r: r["material"])
+        for a_i in range(len(rs)):
+            for b_i in range(a_i + 1, len(rs)):
+                a, b = rs[a_i], rs[b_i]
+                if a["material"] == b["material"]:
+                    continue
+                ma, mb, sa, sb = a["m_sat_kg"], b["m_sat_kg"], _sigma(a), _sigma(b)
+                ratio = mb / ma
+                z = (mb - ma) / math.hypot(sa, sb) if (sa > 0 or sb > 0) else float("nan")
+                stronger = (a["material"] if ma < mb else b["material"]) if abs(z) >= 2 else "not separable"
+                out.append({"D_m": D, "reading": rd, "material_a": a["material"], "material_b": b["material"],
+                            "seeds_a": a["seeds"], "seeds_b": b["seeds"],
+                            "m_sat_a_kg": ma, "m_sat_a_err_kg": sa, "m_sat_b_kg": mb, "m_sat_b_err_kg": sb,
+                            "m_sat_ratio_b_over_a": ratio, "m_sat_ratio_err": ratio * math.hypot(sa / ma, sb / mb),
+                            "z": z, "lambda_a_m": a["lambda_m"], "lambda_b_m": b["lambda_m"],
+                            "mu_w_K_a": a["mu_w_K_fit"], "mu_w_K_b": b["mu_w_K_fit"], "stronger": stronger})
     return out
 
 
@@ -313,7 +357,7 @@ def _g(v, scale=1e3, fmt=".1f"):
     return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v * scale, fmt)
 
 
-def report(scene_rows, expo, pour, rows, command, planned=None) -> str:
+def report(scene_rows, expo, pour, rows, command, planned=None, mats=None) -> str:
     L = [f"# Janssen study", "", f"Command: `{command}`", "",
          f"{sum(r['status'] == 'complete' for r in rows)} of {planned or len(rows)} planned runs complete"
          + (f" ({(planned or len(rows)) - len(rows)} not run yet)" if planned and planned > len(rows) else "")
@@ -343,6 +387,21 @@ def report(scene_rows, expo, pour, rows, command, planned=None) -> str:
         for e in expo:
             L.append(f"| {e['material']} | {e['reading']} | {e['diameters']} | {e['exponent']:.2f} | "
                      f"{_g(e['exponent_err'], 1, '.2f')} | {e['consistent_with_3']} |")
+    if mats:
+        L += ["", "## Material against material in the same tube", "",
+              "M_sat uncertainty: the fit error and the seed spread (a one-seed scene has the fit error only, "
+              "which understates it). z = the M_sat difference in combined standard errors; the stronger effect is "
+              "the smaller M_sat (the balance levels off sooner), named when |z| >= 2. lambda = M_sat / (rho_b pi "
+              "R^2) takes the bulk density out.", "",
+              "| D [mm] | reading | a | b | seeds a/b | M_sat a [g] | M_sat b [g] | b/a | lambda a [mm] | "
+              "lambda b [mm] | z | mu_w K a/b | stronger effect |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for m in mats:
+            L.append(f"| {m['D_m'] * 1e3:.0f} | {m['reading']} | {m['material_a']} | {m['material_b']} | "
+                     f"{m['seeds_a']}/{m['seeds_b']} | {_g(m['m_sat_a_kg'])} +- {_g(m['m_sat_a_err_kg'])} | "
+                     f"{_g(m['m_sat_b_kg'])} +- {_g(m['m_sat_b_err_kg'])} | {m['m_sat_ratio_b_over_a']:.2f} +- "
+                     f"{m['m_sat_ratio_err']:.2f} | {_g(m['lambda_a_m'])} | {_g(m['lambda_b_m'])} | "
+                     f"{_g(m['z'], 1, '.1f')} | {m['mu_w_K_a']:.3f}/{m['mu_w_K_b']:.3f} | {m['stronger']} |")
     if pour:
         L += ["", "## Pour-height sensitivity (as poured)", "",
               "| scene | pour height [m] | seeds | M_sat [g] | +- [g] | M_a last [g] | M_t last [g] | max M_a/M_t |",
@@ -351,7 +410,8 @@ def report(scene_rows, expo, pour, rows, command, planned=None) -> str:
             L.append(f"| {p['scene']} | {p['pour_height_m']:g} | {p['seeds']} | {_g(p['m_sat_kg'])} | "
                      f"{_g(p['m_sat_err_kg'])} | {_g(p['m_a_last_mean_kg'])} | {_g(p['m_t_last_kg'])} | "
                      f"{p['max_m_a_over_m_t']:.3f} |")
-    L += ["", "Files: runs.csv, scenes.csv, curves.csv, exponent.csv, pour_height.csv, ma_mt.png, msat_d.png, "
+    L += ["", "Files: runs.csv, scenes.csv, curves.csv, exponent.csv, materials.csv, pour_height.csv, ma_mt.png, "
+          "msat_d.png, "
           "readings.png, pour_height.png, mobilisation.png.", ""]
     return "\n".join(L)
 
