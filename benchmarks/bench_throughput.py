@@ -132,6 +132,9 @@ def initial_state(n: int, packing: str, lmp_root: Path | None):
     if packing == "dense" and lmp_root is not None:
         key = L.physics_key(c)
         dat = lmp_workdir(lmp_root, n) / f"settled_{key}.data"
+        if not dat.exists() and os.environ.get("BENCH_NO_LAMMPS"):   # --no-lammps and no cached packing
+            pos, vel = L.lattice_packing(c, 0.5)
+            return pos, vel, np.zeros_like(pos), "lattice 50 % (unsettled: no LAMMPS)"
         if not dat.exists():  # settle it (LAMMPS, 2 ranks); cached in the workdir
             L.run_lammps(case_for(n, "dense", 10), ranks=2, workdir=lmp_workdir(lmp_root, n))
         x, v, w = read_data_file(str(dat), n)
@@ -355,7 +358,10 @@ def main(argv=None):
     precs = a.precisions.split(",")
     ranks = [int(r) for r in a.ranks.split(",")]
     lmp = not a.no_lammps
-    root = a.lmp_root if lmp else ""
+    # --no-lammps: a dense case still uses the LAMMPS-settled packing cached in --lmp-root, if there is one
+    root = a.lmp_root
+    if not lmp:
+        os.environ["BENCH_NO_LAMMPS"] = "1"      # inherited by the workers
     rows, runs = [], []
     skin_arg = ["--skin", str(a.skin)] if a.skin is not None else []
     print(f"machine: {os.cpu_count()} CPUs, {cpu_model()}", flush=True)
