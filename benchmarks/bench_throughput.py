@@ -13,10 +13,10 @@ What it measures (docs/performance.md has the results and the exact commands):
                   same, now filled, cache ("warm"); import + ti.init reported apart.
   physics check   (``--check``) base-plate force of both codes on the same settled packing, averaged over
                   the last half of ``--check-steps`` steps, so that speed is compared at equal physics.
-  breakdown       (``--breakdown``) our per-step time split into a step with a list rebuild / the mean
-                  step / binning / forces without a rebuild / integration / launch, timed with kernels of this file
-                  that call the engine's own ti.funcs one at a time; list length, contacts and the rebuild
-                  interval of the measured block.
+  breakdown       (``--breakdown``) our per-step time split into the mean step / a list rebuild / its
+                  binning / pass 1 (owned pairs) / pass 2 (received pairs, walls, integration) / launch, timed
+                  with kernels of this file that call the engine's own ti.funcs one at a time; list length,
+                  contacts and the rebuild interval of the measured block.
   skin            ``--skin F`` sets [contact] neighbour_skin (fraction of d); the default is the scene's.
 
 Identical initial states: "dense" = LAMMPS's settled packing (lammps_ref settles it from a 50 % lattice,
@@ -192,7 +192,7 @@ def worker_ours(a) -> dict:
         st = eng.neighbour_stats()
         out.update(skin=st["neighbour_skin"], rebuilds=st["neighbour_rebuilds"] - nb0,
                    neighbour_capacity=st["neighbour_capacity"], neighbour_needed=st["neighbour_needed"],
-                   list_per_grain=float(eng.nl.count.to_numpy()[:n].mean()))
+                   list_per_grain=2.0 * st["neighbour_pairs"] / n)
     if a.mode == "check":  # base-plate force averaged over the last half of check_steps (samples every 10)
         done, fb, fw = 0, [], []
         while done < a.check_steps:
@@ -206,56 +206,53 @@ def worker_ours(a) -> dict:
     if a.mode == "breakdown":
         out["breakdown_ms"] = breakdown(ti, eng, n, dt, max(5, a.steps // 2))
     diag = eng.diagnostics(n)
-    out.update(nonfinite=diag["nonfinite"], outside=diag["outside"], slot_overflow=diag["slot_overflow"],
+    out.update(nonfinite=diag["nonfinite"], outside=diag["outside"], 
                neighbour_overflow=diag.get("neighbour_overflow", 0),
                max_overlap_ratio=diag["max_overlap_ratio"], rss_kb=rss_kb(), rss_init_kb=rss_init)
     return out
 
 
 def breakdown(ti, eng, n, dt, reps) -> dict:
-    """Per-step ms of the engine's pieces, each in a kernel of its own (the engine fuses them in one)."""
-    nz, nzo = eng.nz, eng.nz_order
+    """Per-step ms of the engine's pieces, each in a kernel of its own (the engine runs the two passes in
+    one kernel, and the list rebuild in another, launched only when a rebuild is due)."""
+    nz = eng.nz
 
     @ti.kernel
     def k_bin(n: ti.i32, nz: ti.i32):
-        eng.grid.build(eng.x, n, nz)
+        eng.grid.build(eng.x, eng.radius, n, nz)
 
     @ti.kernel
-    def k_forces(n: ti.i32, dt: float, nz: ti.i32):  # without a list rebuild
-        eng._forces(n, dt, nz, 0, nzo)
+    def k_pairs(n: ti.i32, dt: float):
+        eng._pairs(n, dt)
 
     @ti.kernel
-    def k_integrate(n: ti.i32, dt: float):
-        eng._integrate(n, dt, nzo)
+    def k_gather_integrate(n: ti.i32, dt: float):
+        eng._gather_integrate(n, dt)
 
-    touch = ti.field(ti.i32, n)
+    touch = ti.field(ti.i32, ())
 
     @ti.kernel
-    def k_contacts(n: ti.i32):  # touching pairs per grain, from the list
+    def k_contacts(n: ti.i32):  # touching pairs, from the list
+        nb = eng.nl.base()
         for i in range(n):
             xi = eng.x[i]
             ri = eng.radius[i]
-            cnt = 0
-            for kk in range(eng.nl.count[i]):
-                j = eng.nl.nbr[i, kk]
+            lo = eng.nl.own_start[i]
+            for q in range(lo, lo + eng.nl.own_cnt[i]):
+                j = eng.nl.pj[nb + q]
                 d = xi - eng.x[j]
                 rs = ri + eng.radius[j]
                 if d.dot(d) < rs * rs:
-                    cnt += 1
-            touch[i] = cnt
+                    touch[None] += 1
 
     @ti.kernel
     def k_empty():
         pass
 
-    def timed(f, *args, before=None):
-        if before:
-            before()
+    def timed(f, *args):
         f(*args); ti.sync()
         t = time.perf_counter()
         for _ in range(reps):
-            if before:
-                before()
             f(*args)
         ti.sync()
         return 1e3 * (time.perf_counter() - t) / reps
@@ -263,15 +260,14 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
     b0 = eng.neighbour_stats()["neighbour_rebuilds"]
     res = dict(step=timed(eng.step, n, dt, 1))
     res["rebuild_interval"] = (reps + 1) / max(1, eng.neighbour_stats()["neighbour_rebuilds"] - b0)
-    # a step with a requested rebuild (binning + every row rebuilt in the force loop) against one without
-    res.update(step_with_rebuild=timed(eng.step, n, dt, 1, before=eng.nl.request),
-               binning=timed(k_bin, n, nz), forces=timed(k_forces, n, dt, nz),
-               integrate=timed(k_integrate, n, dt), empty_launch=timed(k_empty))
-    eng.nl.request()
+    res.update(rebuild=timed(eng._rebuild, n, nz), binning=timed(k_bin, n, nz), pairs=timed(k_pairs, n, dt),
+               gather_integrate=timed(k_gather_integrate, n, dt), empty_launch=timed(k_empty))
+    eng.rebuild_neighbours()
     eng.step(n, dt, 1)
+    touch[None] = 0
     k_contacts(n)
-    res["contacts_per_grain"] = float(touch.to_numpy().mean())
-    res["list_per_grain"] = float(eng.nl.count.to_numpy()[:n].mean())
+    res["contacts_per_grain"] = 2.0 * float(touch[None]) / n
+    res["list_per_grain"] = 2.0 * eng.neighbour_stats()["neighbour_pairs"] / n
     res["skin"] = eng.nl.skin
     st, sid = eng.grid.neighbours_numpy()
     cells = eng.grid.dims[0] * eng.grid.dims[1] * nz

@@ -4,19 +4,23 @@ Contract
 - ``Engine(model)`` allocates the per-grain state (SoA fields) for ``model.capacity`` grains; only the first
   ``n_active`` grains take part in a step.  Rotation fields and tangential-history slots exist only when the
   scene's effects need them.
-- ``step(n_active, dt, steps)`` advances ``steps`` times, each: rebuild the Verlet list if some grain has
-  moved more than skin/2 since its last build (taichi_silo/neighbours.py: grid binning by counting sort with
-  serial scan and scatter, ids ascending in a cell, so every run is reproducible), gather forces over the
-  list (each grain sums its own contacts: no atomics), integrate with semi-implicit (symplectic) Euler:
-  v += a dt, then x += v dt, then omega += alpha dt.
+- ``step(n_active, dt, steps)`` advances ``steps`` times, each: rebuild the Verlet half list if some grain
+  has moved more than skin/2 since its last build (taichi_silo/neighbours.py: a separate kernel, launched
+  by the host only then), evaluate each listed pair once, by its owner (the lower id), and store its force
+  in the pair's slot (pass 1), then let each grain add the negated forces of the pairs it receives and the
+  wall forces, and integrate with semi-implicit (symplectic) Euler: v += a dt, then x += v dt, then
+  omega += alpha dt (pass 2).  No atomics: each grain sums its own forces, in ascending partner id, so every
+  run is reproducible and Newton's third law holds exactly.  Pass 2 reads the partners' positions from a
+  copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.
 - Positions ``x`` are f64 in both precisions; everything else (velocities, forces, springs, parameters) is in
   the working precision.  Relative vectors (grain to grain, grain to wall) are formed in f64 and then cast,
   so f32 resolves a contact's overlap as well far from the origin as near it.
 - Walls exert forces through the same contact law: the cylinder's inner surface and the base plate.  Each
   grain stores the vertical force the base and the wall exert on it; ``wall_forces()`` sums them in f64 in a
   serial loop (reproducible).
-- Overflow of the tangential-history slots or of the Verlet list raises a flag that ``diagnostics()``
-  reports (the guards stop the run); nothing is dropped silently.  ``diagnostics()`` also reports the list
+- Overflow of the Verlet list's pair pool raises a flag that ``diagnostics()`` reports (the guards stop
+  the run); nothing is dropped silently.  The tangential spring and rolling angle of a contact live in its
+  pair slot (one copy per pair, kept by the owner).  ``diagnostics()`` also reports the list
   rebuilds so far and the mean interval between them.
 
 Contact laws (taichi_silo/contact.py, PHYSICS.md section 3): ``[contact] law`` picks linear spring-dashpot or
@@ -34,7 +38,7 @@ import taichi as ti
 from .contact import hertz_force, linear_force, rolling_torque
 from .grid import Grid
 from .model import PAIRS, Model
-from .neighbours import S_BUILDS, S_LAST_MAX, S_MAX, S_NEED, S_OVERFLOW, VerletList
+from .neighbours import S_BUILDS, S_HALF, S_LAST, S_MAX, S_NEED, S_OVERFLOW, PairList
 
 # indices into the parameter field
 P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP, P_GX, P_GY, P_CAP, P_DRAG = range(12)
@@ -61,11 +65,9 @@ def contact_force(n, delta, v_c, m_eff, k_n, zeta, kt_ratio, etat_ratio, mu, s, 
 
 @ti.data_oriented
 class Engine:
-    def __init__(self, model: Model, sensors: bool = True, ordered_sums: bool = True):
+    def __init__(self, model: Model, sensors: bool = True):
         """``sensors``: keep the per-grain vertical base and wall forces that ``wall_forces()`` sums (the
-        fill protocol needs them; a benchmark or a test may leave them out).  ``ordered_sums``: sum each
-        grain's contact forces in cell order, so that results do not depend on the skin or on when the list
-        was rebuilt (off: in list order, equal to round-off; benchmarks measure the difference)."""
+        fill protocol needs them; a benchmark or a test may leave them out)."""
         self.model = model
         fx = model.scene.effects
         # compile-time switches (read with ti.static; frozen at the first compile of this engine's kernels)
@@ -73,8 +75,6 @@ class Engine:
         self.wall_friction = bool(fx.wall_friction)
         self.base_friction = bool(fx.base_friction)
         self.rolling = bool(fx.rolling_resistance)
-        # per-contact slots (partner ids) hold the tangential spring and/or the rolling angle
-        self.history = self.grain_friction or self.rolling
         # rotation only where something can turn a grain: a normal force alone exerts no torque on a sphere
         self.rotation = bool(fx.rotation) and (self.grain_friction or self.wall_friction or self.base_friction
                                                or self.rolling)
@@ -84,11 +84,11 @@ class Engine:
         self.drag = fx.air_drag > 0
         self.tilted = tuple(model.gravity_dir) != (0.0, 0.0, -1.0)
         self.sensors = bool(sensors)
-        self.ordered = bool(ordered_sums)
         n = model.capacity
         self.capacity = n
-        self.slots = model.slots
+        npairs = model.pair_capacity
         self.x = ti.Vector.field(3, ti.f64, n)      # f64 in both precisions (module docstring)
+        self.x_old = ti.Vector.field(3, ti.f64, n)  # positions at the start of the step (pass 2 reads them)
         self.v = ti.Vector.field(3, float, n)
         self.f = ti.Vector.field(3, float, n)
         self.radius = ti.field(float, n)
@@ -101,13 +101,13 @@ class Engine:
             self.w = ti.Vector.field(3, float, n)
             self.tq = ti.Vector.field(3, float, n)
             self.inv_inertia = ti.field(float, n)
-        if self.history:
-            self.partner = ti.field(ti.i32, (n, self.slots))
-            self.slot_count = ti.field(ti.i32, n)
+        # per pair slot of the half list: the force on the owner this step; history in two halves (neighbours.py)
+        self.fpair = ti.Vector.field(3, float, npairs)
         if self.grain_friction:
-            self.spring = ti.Vector.field(3, float, (n, self.slots))
+            self.spring = ti.Vector.field(3, float, 2 * npairs)
         if self.rolling:       # rolling angle per contact (elastic-plastic rolling spring, contact.py)
-            self.roll = ti.Vector.field(3, float, (n, self.slots))
+            self.roll = ti.Vector.field(3, float, 2 * npairs)
+            self.mpair = ti.Vector.field(3, float, npairs)     # rolling torque on the owner this step
             self.roll_wall = ti.Vector.field(3, float, n)
             self.roll_base = ti.Vector.field(3, float, n)
         if self.wall_friction:
@@ -119,19 +119,17 @@ class Engine:
         self._spring_base = self.spring_base if self.base_friction else self.x
         self._roll_wall = self.roll_wall if self.rolling else self.x
         self._roll_base = self.roll_base if self.rolling else self.x
+        self._spring = self.spring if self.grain_friction else self.x
+        self._roll = self.roll if self.rolling else self.x
         self.par = ti.field(float, P_COUNT)
         self.diag = ti.field(ti.f64, D_COUNT)
         self.sums = ti.field(ti.f64, 4)
-        self.overflow = ti.field(ti.i32, ())
         self.pos64 = ti.field(ti.f64, 3)           # tube radius, base z, tube top: compared with x in f64
         self.grid = Grid(n, model.dims, model.cell, model.origin)
-        self.nl = VerletList(n, model.neighbours, model.skin, self.grid)
-        # the grid of the pre-list engine (cells >= d_max): contact forces are summed in its cell order
-        self.order_grid = Grid(0, model.order_dims, model.order_cell, model.origin, geometry_only=True)
-        self.order_cell = ti.field(ti.i32, n)
+        self.nl = PairList(n, npairs, model.skin, self.grid)
         self.nz = model.dims[2]
-        self.nz_order = model.order_dims[2]
         self._list_n = -1            # active count of the last step (a new count forces a list rebuild)
+        self._need = True            # host side: rebuild the list before the next step
         self.steps_done = 0
         self._upload(model)
 
@@ -170,7 +168,7 @@ class Engine:
         """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities."""
         self._insert(start, len(pos), np.ascontiguousarray(pos, dtype=np.float64),
                      np.ascontiguousarray(vel, dtype=np.float64))
-        self.nl.request()
+        self._need = True
 
     @ti.kernel
     def _insert(self, start: ti.i32, count: ti.i32, pos: ti.types.ndarray(), vel: ti.types.ndarray()):
@@ -180,8 +178,6 @@ class Engine:
             self.v[i] = ti.Vector([vel[k, 0], vel[k, 1], vel[k, 2]], dt=float)
             if ti.static(self.rotation):
                 self.w[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
-            if ti.static(self.history):
-                self.slot_count[i] = 0
             if ti.static(self.rolling):
                 self.roll_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                 self.roll_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
@@ -189,6 +185,7 @@ class Engine:
                 self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if ti.static(self.base_friction):
                 self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        self.nl.forget(start, count, self.capacity)
 
     def set_state(self, x, v, w=None):
         """Overwrite the whole state (tests and benchmarks); history is cleared."""
@@ -201,29 +198,46 @@ class Engine:
 
     def set_active_height(self, z_top: float):
         """Grains are expected below z_top: the grid is built over the cell layers up to there only."""
-        nz, nz_order = self.grid.layers_below(z_top), self.order_grid.layers_below(z_top)
-        if nz_order != self.nz_order:
-            self.nl.request()       # the order cells (the order of force sums) follow the new layer count
-        self.nz, self.nz_order = nz, nz_order
+        self.nz = self.grid.layers_below(z_top)
 
     def step(self, n_active: int, dt: float, steps: int = 1):
-        nz, nzo = self.nz, self.nz_order
+        nz = self.nz
         if n_active != self._list_n:
-            self.nl.request()
+            self._need = True
             self._list_n = n_active
         for _ in range(steps):
-            self._step(n_active, dt, nz, nzo)
+            if self._need:
+                self._rebuild(n_active, nz)
+            self._need = self._step(n_active, dt) != 0
         self.steps_done += steps
 
     def rebuild_neighbours(self):
         """Rebuild the Verlet list at the next step whatever the grains' motion (tests)."""
-        self.nl.request()
+        self._need = True
+
+    def _owned(self, n: int):
+        """(owner, partner, absolute slot) of every pair of the current list, as numpy arrays."""
+        st = self.nl.state.to_numpy()
+        base = int(st[S_HALF]) * self.nl.pairs
+        start, cnt = self.nl.own_start.to_numpy()[:n], self.nl.own_cnt.to_numpy()[:n]
+        pj = self.nl.pj.to_numpy()
+        owner = np.repeat(np.arange(n), cnt)
+        slot = base + np.concatenate([np.arange(s, s + c) for s, c in zip(start, cnt)] or [np.zeros(0, int)])
+        return owner, pj[slot], slot
 
     def neighbour_pairs(self, n: int) -> set:
-        """{(i, j)} of the current Verlet list (tests)."""
-        cnt = self.nl.count.to_numpy()[:n]
-        nbr = self.nl.nbr.to_numpy()[:n]
-        return {(i, int(nbr[i, k])) for i in range(n) for k in range(cnt[i])}
+        """{(i, j)} of the current Verlet list, both orders (tests)."""
+        owner, partner, _ = self._owned(n)
+        return {(int(i), int(j)) for i, j in zip(owner, partner)} | {(int(j), int(i)) for i, j in zip(owner, partner)}
+
+    def pair_history(self, n: int, name: str = "spring") -> dict:
+        """{(i, j): the pair's tangential spring (``spring``) or rolling angle (``roll``), i < j}, for the listed
+        pairs where it is not zero (tests); {} when the effect is off."""
+        if not hasattr(self, name):
+            return {}
+        owner, partner, slot = self._owned(n)
+        h = getattr(self, name).to_numpy()
+        return {(int(i), int(j)): h[q] for i, j, q in zip(owner, partner, slot) if np.any(h[q] != 0)}
 
     def positions(self, n: int) -> np.ndarray:
         return self.x.to_numpy()[:n]
@@ -251,19 +265,21 @@ class Engine:
         return {"e_kin": d[D_EK], "e_pot": d[D_EP], "nonfinite": int(d[D_NONFINITE]),
                 "outside": int(d[D_OUTSIDE]), "max_overlap_ratio": d[D_OVERLAP],
                 "max_overlap_grain": int(d[D_OVERLAP_I]), "v_max": d[D_VMAX],
-                "slot_overflow": int(self.overflow[None]), "z_top": d[D_ZTOP],
+                "z_top": d[D_ZTOP],
                 "nonfinite_grain": int(d[D_NONFINITE_I]), "outside_grain": int(d[D_OUTSIDE_I]),
                 **self.neighbour_stats()}
 
     def neighbour_stats(self) -> dict:
-        """Verlet-list counters: rebuilds so far, steps per rebuild, overflow (a grain had more neighbours than
-        the list holds: the guards stop the run), list capacity and the longest list of the last build."""
+        """Verlet-list counters: rebuilds so far, steps per rebuild, overflow (more pairs within the cutoff
+        than the list holds: the guards stop the run), its capacity in pairs, the most pairs needed so far and
+        the pairs of the last build."""
         st = self.nl.state.to_numpy()
         builds = int(st[S_BUILDS])
         return {"neighbour_rebuilds": builds, "steps": self.steps_done,
                 "neighbour_interval": self.steps_done / builds if builds else float("nan"),
-                "neighbour_overflow": int(st[S_OVERFLOW]), "neighbour_capacity": self.nl.entries,
-                "neighbour_needed": int(max(st[S_MAX], st[S_LAST_MAX])), "neighbour_skin": self.nl.skin}
+                "neighbour_overflow": int(st[S_OVERFLOW]), "neighbour_capacity": self.nl.pairs,
+                "neighbour_needed": int(st[S_MAX]), "neighbour_pairs": int(st[S_LAST]),
+                "neighbour_skin": self.nl.skin}
 
     # ------------------------------------------------------------------ kernels
     @ti.kernel
@@ -315,12 +331,14 @@ class Engine:
                 self.diag[D_ZTOP] = top
 
     @ti.kernel
-    def _step(self, n: ti.i32, dt: float, nz: ti.i32, nz_order: ti.i32):
-        go = self.nl.state[S_NEED]
-        self.nl.begin(self.x, n, nz, go)
-        self._forces(n, dt, nz, go, nz_order)
-        self.nl.end(go)
-        self._integrate(n, dt, nz_order)
+    def _rebuild(self, n: ti.i32, nz: ti.i32):
+        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.grain_friction, self.rolling)
+
+    @ti.kernel
+    def _step(self, n: ti.i32, dt: float) -> ti.i32:
+        self._pairs(n, dt)
+        self._gather_integrate(n, dt)
+        return self.nl.state[S_NEED]
 
     @ti.func
     def _law(self, nrm, delta, v_c, m_eff, r_eff, k_n, pair: ti.template(), s_old, dt, friction: ti.template()):
@@ -377,14 +395,15 @@ class Engine:
         return force, tq
 
     @ti.func
-    def _forces(self, n, dt, nz, go, nz_order):
-        """go != 0: rebuild each grain's Verlet row first (neighbours.py)."""
+    def _pairs(self, n, dt):
+        """Pass 1: each grain evaluates the pairs it owns, keeps their forces in the pair slots, and sums them
+        (with their torques) as the first part of its own force."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
-        big_r = self.pos64[0]
-        z_base = self.pos64[1]
+        nb = self.nl.base()
         for i in range(n):
             xi = self.x[i]
+            self.x_old[i] = xi
             vi = self.v[i]
             ri = self.radius[i]
             mi = self.mass[i]
@@ -394,22 +413,9 @@ class Engine:
             fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
             ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
             ovl = 0.0
-            old_count = 0
-            new_count = 0
-            if ti.static(self.history):
-                old_count = self.slot_count[i]
-                new_count = old_count
-            # contacts are summed in the order of (cell of j now, j) (neighbours.py keeps each row so), as a
-            # gather over the grid of this step would: results do not depend on the skin or the rebuilds
-            if go != 0:
-                self.nl.build_row(i, self.x, self.radius, nz, self.order_grid, self.order_cell, nz_order,
-                                  self.ordered)
-            elif ti.static(self.ordered):
-                if self.nl.dirty[i] != 0:
-                    self.nl.sort_row(i, self.x, self.order_grid, nz_order)
-                    self.nl.dirty[i] = 0
-            for kk in range(self.nl.count[i]):
-                j = self.nl.nbr[i, kk]
+            lo = self.nl.own_start[i]
+            for q in range(lo, lo + self.nl.own_cnt[i]):
+                j = self.nl.pj[nb + q]
                 d = ti.cast(xi - self.x[j], float)      # relative vector in f64, then cast
                 dist2 = d.dot(d)
                 rj = self.radius[j]
@@ -426,58 +432,71 @@ class Engine:
                     if ti.static(self.rotation):
                         v_c -= (ri * wi + rj * self.w[j]).cross(nrm)
                     s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                    th_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                    slot = -1
-                    if ti.static(self.history):
-                        for k in range(old_count):
-                            if self.partner[i, k] == j:
-                                slot = k
-                                if ti.static(self.grain_friction):
-                                    s_old = self.spring[i, k]
-                                if ti.static(self.rolling):
-                                    th_old = self.roll[i, k]
-                                break
+                    if ti.static(self.grain_friction):
+                        s_old = self.spring[nb + q]
                     r_eff = ri * rj / rs
                     force, s_new, f_n = self._law(nrm, delta, v_c, m_eff, r_eff, k_n, GG, s_old, dt,
                                                   self.grain_friction)
-                    th_new = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                    m_r = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                    if ti.static(self.rolling):
-                        m_r, th_new = rolling_torque(nrm, wi - self.w[j], th_old, f_n, self.par[P_MUR + GG],
-                                                     r_eff, self._k_t(delta, r_eff, k_n, GG),
-                                                     1.0 / (1.0 / self.inv_inertia[i] + mi * ri * ri)
-                                                     + 1.0 / (1.0 / self.inv_inertia[j] + mj * rj * rj), dt)
-                    if ti.static(self.history):
-                        if slot < 0:
-                            if new_count < self.slots:
-                                slot = new_count
-                            else:
-                                self.overflow[None] = 1
-                            new_count += 1
-                        if slot >= 0:
-                            self.partner[i, slot] = -(j + 2)   # mark: seen this step
-                            if ti.static(self.grain_friction):
-                                self.spring[i, slot] = s_new
-                            if ti.static(self.rolling):
-                                self.roll[i, slot] = th_new
+                    if ti.static(self.grain_friction):
+                        self.spring[nb + q] = s_new
+                    self.fpair[q] = force
                     fi += force
                     if ti.static(self.rotation):
                         ti_ += (-ri * nrm).cross(force)
-                        if ti.static(self.rolling):
-                            ti_ += m_r
-            if ti.static(self.history):
-                # keep the slots seen this step, in order; contacts that ended are freed
-                w_ = 0
-                for k in range(ti.min(new_count, self.slots)):
-                    p = self.partner[i, k]
-                    if p < -1:
-                        self.partner[i, w_] = -p - 2
-                        if ti.static(self.grain_friction):
-                            self.spring[i, w_] = self.spring[i, k]
-                        if ti.static(self.rolling):
-                            self.roll[i, w_] = self.roll[i, k]
-                        w_ += 1
-                self.slot_count[i] = w_
+                    if ti.static(self.rolling):
+                        m_r, th_new = rolling_torque(nrm, wi - self.w[j], self.roll[nb + q], f_n,
+                                                     self.par[P_MUR + GG], r_eff, self._k_t(delta, r_eff, k_n, GG),
+                                                     1.0 / (1.0 / self.inv_inertia[i] + mi * ri * ri)
+                                                     + 1.0 / (1.0 / self.inv_inertia[j] + mj * rj * rj), dt)
+                        self.roll[nb + q] = th_new
+                        self.mpair[q] = m_r
+                        ti_ += m_r
+                else:       # not touching: the contact (if there was one) has ended and forgets its history
+                    if ti.static(self.grain_friction):
+                        self.spring[nb + q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    if ti.static(self.rolling):
+                        self.roll[nb + q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            self.f[i] = fi
+            self.overlap[i] = ovl
+            if ti.static(self.rotation):
+                self.tq[i] = ti_
+
+    @ti.func
+    def _gather_integrate(self, n, dt):
+        """Pass 2: each grain adds the negated forces of the pairs it receives (in ascending owner id), then
+        the side wall and the base, and integrates."""
+        big_r = self.pos64[0]
+        z_base = self.pos64[1]
+        gz = self.par[P_GZ]
+        for i in range(n):
+            xi = self.x_old[i]
+            vi = self.v[i]
+            ri = self.radius[i]
+            mi = self.mass[i]
+            wi = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.rotation):
+                wi = self.w[i]
+            fi = self.f[i]
+            ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.rotation):
+                ti_ = self.tq[i]
+            ovl = self.overlap[i]
+            lo = self.nl.rcv_start[i]
+            for c in range(lo, lo + self.nl.rcv_cnt[i]):
+                j = self.nl.rcv_j[c]
+                p = self.nl.rcv_p[c]
+                d = ti.cast(xi - self.x_old[j], float)
+                dist2 = d.dot(d)
+                rs = ri + self.radius[j]
+                if dist2 < rs * rs and dist2 > 0.0 and p >= 0:     # the owner's test, to the bit
+                    dist = ti.sqrt(dist2)
+                    ovl = ti.max(ovl, (rs - dist) / ri)
+                    force = -self.fpair[p]
+                    fi += force
+                    if ti.static(self.rotation):
+                        ti_ += (-ri * (d / dist)).cross(force)
+                    if ti.static(self.rolling):
+                        ti_ -= self.mpair[p]
             # side wall: inner surface of the cylinder of radius R
             rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])        # f64
             delta_w = ti.cast(ri + rho - big_r, float)
@@ -509,34 +528,26 @@ class Engine:
                     self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                 if ti.static(self.rolling):
                     self.roll_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
-            self.f[i] = fi + fw + fb
+            fi = fi + fw + fb
+            self.f[i] = fi
             if ti.static(self.sensors):
                 self.base_fz[i] = ti.cast(fb[2], ti.f64)
                 self.wall_fz[i] = ti.cast(fw[2], ti.f64)
             self.overlap[i] = ovl
             if ti.static(self.rotation):
                 self.tq[i] = ti_
-
-    @ti.func
-    def _integrate(self, n, dt, nz_order):
-        gz = self.par[P_GZ]
-        for i in range(n):
-            a = self.f[i] / self.mass[i]
+            # semi-implicit Euler: velocity first, then position (f64), then spin
+            a = fi / mi
             if ti.static(self.tilted):
                 a += ti.Vector([self.par[P_GX], self.par[P_GY], gz], dt=float)
             else:
                 a[2] += gz
             if ti.static(self.drag):
-                a -= self.par[P_DRAG] * self.v[i]   # background drag F = -c m v
-            v = self.v[i] + a * dt          # semi-implicit Euler: velocity first ...
+                a -= self.par[P_DRAG] * vi   # background drag F = -c m v
+            v = vi + a * dt
             self.v[i] = v
-            x_new = self.x[i] + ti.cast(v, ti.f64) * ti.cast(dt, ti.f64)   # ... then position (f64)
+            x_new = xi + ti.cast(v, ti.f64) * ti.cast(dt, ti.f64)
             self.x[i] = x_new
             self.nl.moved(i, x_new)
-            c_new = self.order_grid.cell_index(self.order_grid.cell_coords_clamped(x_new, nz_order))
-            if c_new != self.order_cell[i]:
-                self.order_cell[i] = c_new
-                if ti.static(self.ordered):
-                    self.nl.mark_rows(i)
             if ti.static(self.rotation):
-                self.w[i] += self.tq[i] * self.inv_inertia[i] * dt
+                self.w[i] = wi + ti_ * self.inv_inertia[i] * dt

@@ -37,7 +37,7 @@ Contract
   non-finite state; kinetic plus potential energy above what the poured grains brought in (gravity converts
   one into the other, the dashpots and friction only remove energy, elastic energy stored in contacts is not
   counted: so E_kin + E_pot can only fall after a pour); an overlap above ``MAX_OVERLAP`` of a radius; grains
-  outside the tube; a full history-slot table.
+  outside the tube; a full Verlet pair list.
 """
 from __future__ import annotations
 
@@ -407,13 +407,8 @@ def check_state(run, diag: dict):
     if diag["outside"]:
         raise UnstableRun(f"unstable: grain {diag['outside_grain']} ({diag['outside']} grains) left the tube "
                           f"{where}; reduce [time] dt = {dt:g}, the pour speed, or make the tube taller")
-    if diag["slot_overflow"]:
-        raise UnstableRun(f"unstable: a grain has more than {run.engine.slots} simultaneous contacts {where} "
-                          f"(tangential-history slots full, so contacts would lose their history); this needs "
-                          f"very large overlaps or a wide size ratio: narrow the size distribution, stiffen the "
-                          f"contacts or lower dt")
     if diag.get("neighbour_overflow"):
-        raise UnstableRun(f"unstable: a grain has {diag.get('neighbour_needed', '?')} grains within its Verlet "
+        raise UnstableRun(f"unstable: {diag.get('neighbour_needed', '?')} pairs of grains are within the Verlet "
                           f"cutoff, more than the list holds ({diag.get('neighbour_capacity', '?')}) {where} "
                           f"(contacts would be missed); this needs grains pressed far into each other: stiffen "
                           f"the contacts or lower dt, or lower [contact] neighbour_skin")

@@ -28,15 +28,6 @@ from .scene import Scene
 
 G = 9.81
 PAIRS = ("grain_grain", "grain_wall", "grain_base")
-SLOTS = 16  # tangential-history slots per grain (12 touching equal spheres at most, plus margin)
-
-
-def history_slots(size_ratio: float) -> int:
-    """Slots for a size ratio d_max / d_min: a large grain's surface holds about ((1 + ratio) / 2)^2 times
-    as many small neighbours as an equal grain's."""
-    return int(math.ceil(SLOTS * ((1.0 + size_ratio) / 2.0) ** 2))
-
-
 def neighbour_capacity(size_ratio: float, skin_fraction: float) -> int:
     """Entries per grain of the Verlet list: how many grains of the smallest diameter d_min can have their
     centres within r_i + r_j + skin of a largest grain (d_max), if they fill the ball around those centres at
@@ -49,6 +40,14 @@ def neighbour_capacity(size_ratio: float, skin_fraction: float) -> int:
     r_c = 0.5 * d_max + r_min + skin_fraction * d_max
     cap = int(math.ceil(0.74 * ((r_c + r_min) / r_min) ** 3)) - 1
     return max(8, 4 * int(math.ceil(cap / 4)))
+
+
+def pairs_per_grain(size_ratio: float, skin_fraction: float) -> int:
+    """Pair slots of the half list per grain, on average over all grains (the list is one pool): a quarter of
+    ``neighbour_capacity`` (each pair is listed once, and the ball-filling bound counts about twice the
+    grains that fit within the cutoff), plus one.  Equal spheres, skin 0.1 d: 7, against at most 6 pairs per
+    grain in a crystal (12 neighbours at d, the next at 1.41 d) and 3.5-4 in a random packing."""
+    return int(math.ceil(neighbour_capacity(size_ratio, skin_fraction) / 4)) + 1
 
 
 def zeta_from_restitution(e: float) -> float:
@@ -106,14 +105,11 @@ class Model:
     cell: tuple                 # grid cell edges (x, y, z), each >= the largest diameter
     dims: tuple                 # (nx, ny, nz)
     origin: tuple               # lower corner of the grid
-    slots: int = SLOTS
     e_star: dict = None         # pair name -> E* (Pa), Hertz
     g_star: dict = None         # pair name -> G* (Pa), Hertz
     gravity_dir: tuple = (0.0, 0.0, -1.0)
     skin: float = 0.0           # Verlet skin (m): list cutoff r_i + r_j + skin, rebuilt after skin/2 of motion
-    neighbours: int = 32        # Verlet-list entries per grain (neighbour_capacity)
-    order_cell: tuple = None    # cells >= d_max: the order in which a grain's contact forces are summed
-    order_dims: tuple = None
+    pair_capacity: int = 64     # half-list pair slots of all grains together (capacity x pairs_per_grain)
 
     @classmethod
     def from_scene(cls, scene: Scene, seed: int = 0) -> "Model":
@@ -160,15 +156,13 @@ class Model:
         reach = d_max + skin                 # the largest list cutoff r_i + r_j + skin
         nxy = max(1, int(D // reach))        # cells at least one cutoff wide: the 27 cells around a grain
         nz = max(1, int(H // reach))         # hold every grain within its cutoff
-        oxy, oz = max(1, int(D // d_max)), max(1, int(H // d_max))
         return cls(scene=scene, seed=seed, capacity=n, radius=radius, mass=mass, tube_radius=0.5 * D,
                    base_z=0.0, kn_a=kn_a, kn_b=kn_b, kt_ratio=c.k_t_ratio,
                    etat_ratio=c.tangential_damping_ratio, pairs=pairs,
                    gravity=G if fx.gravity else 0.0, cell=(D / nxy, D / nxy, H / nz),
                    dims=(nxy, nxy, nz), origin=(-0.5 * D, -0.5 * D, 0.0),
-                   slots=history_slots(d_max / float(d.min())), e_star=es, g_star=gs, skin=skin,
-                   neighbours=neighbour_capacity(d_max / float(d.min()), c.neighbour_skin),
-                   order_cell=(D / oxy, D / oxy, H / oz), order_dims=(oxy, oxy, oz))
+                   e_star=es, g_star=gs, skin=skin,
+                   pair_capacity=max(16, n * pairs_per_grain(d_max / float(d.min()), c.neighbour_skin)))
 
     def k_n(self, d_pair):
         """Normal stiffness of a contact whose pair diameter (r_i + r_j, or 2 r for a wall) is d_pair."""

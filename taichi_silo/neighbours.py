@@ -1,52 +1,56 @@
-"""Verlet neighbour list with a skin, built from the uniform grid only when grains have moved far enough.
+"""Verlet half list with a skin: each pair once, owned by its lower id, rebuilt only when grains moved far enough.
 
 Contract
-- ``VerletList(capacity, entries, skin, grid)``: a full list (each grain lists all its neighbours, so the
-  force loop is a gather: no atomics) of at most ``entries`` ids per grain, of every grain j whose centre is
-  within r_i + r_j + skin of grain i's centre at the last build.
-- ``update(x, radius, n, nz, order_grid, order_cell, nz_order, ordered)`` (a ``ti.func``, called at the top
-  level of the step kernel) rebuilds the list
-  only when a rebuild was requested: by ``moved`` (some grain has moved more than skin/2 since the last
-  build: the standard criterion, so that no pair can come into contact unlisted: each of the two grains has
-  moved at most skin/2) or by the host (``request``: new grains, a new state, a new active count).  A
-  rebuild bins the grains (``Grid.build``, serial, ids ascending within a cell) and scans the 27 cells around
-  each grain in a fixed order (then sorts each row, below), so runs are reproducible.  When
-  no rebuild is due, the binning loops (serial) run over empty ranges and no row is touched.
-- Skin 0: any motion triggers a rebuild: the list then holds exactly the touching pairs of each step.
-- A grain with more than ``entries`` neighbours raises the overflow flag (and records the largest count
-  seen); its extra neighbours are not listed, so the run-time guard must stop the run (guards.py).
-- Order: each row is kept sorted by (cell of j, j), the cell of j at the current positions in the order grid (cells of
-  one largest diameter: the grid the engine used before it had a list) and its id, so that a grain sums its
-  contact forces in the same order whatever the skin and whenever the list was built.  A build sorts every
-  row; between builds a grain that changes order cell marks the rows that list it (``mark_rows``: the list is
-  symmetric, so those are its own neighbours), and each marked row is re-sorted before its forces are summed
-  (``sort_row``).  Grains rarely change cells between two builds, so this costs next to nothing.
-- Counters: rebuilds so far (``state[S_BUILDS]``), the largest list length of the last build.
+- ``PairList(capacity, pairs, skin, grid)``: every pair (i, j) whose centres were within r_i + r_j + skin at
+  the last build is listed once, in the row of its owner, the lower id i; its partner j lists it among its
+  received pairs.  Rows are compressed (CSR): grain i owns the entries ``own_start[i] .. + own_cnt[i]`` and
+  receives ``rcv_start[i] .. + rcv_cnt[i]``, out of ``pairs`` entries in all (no per-grain limit: a full
+  list is a global overflow, flagged, and the run-time guard stops the run (guards.py)).
+- Each owned entry is a pair slot: the engine keeps the pair's tangential spring (and rolling angle) and the
+  force of the current step there.  A received entry holds the owner's id and the position of the pair in
+  the owner's row, so that the partner gathers the negated force without a search (no atomics: each grain
+  sums its own forces; Newton's third law holds exactly).
+- Both parts of a row are in ascending partner id, so a grain sums its contacts in an order that does not
+  depend on the skin or on when the list was built: runs are reproducible and skin-independent.
+- ``rebuild`` (a kernel body, called from the engine's rebuild kernel, which the host launches only when a
+  rebuild is due): bin the grains (``Grid.build``, serial), count each grain's owned and received pairs
+  (parallel), an exclusive scan (serial: no prefix-sum executor on the CPU backend), fill the rows
+  (parallel) and carry each pair's history over from the previous list, then (``link``) store for each
+  received entry where its pair lives.  Pair slots ping-pong between two halves of the per-pair arrays, so
+  the previous list's history is read while the new one is written.
+- A rebuild is due when some grain has moved more than skin/2 since the last build (``moved``: so no pair can
+  come into contact unlisted), or when the host asks (new grains, a new state, a new active count).  Skin 0:
+  any motion triggers a rebuild; the list then holds exactly the touching pairs of each step.
+- Counters: rebuilds so far (``state[S_BUILDS]``), pairs of the last build, the most pairs ever needed.
 """
 
 import taichi as ti
 
-S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST_MAX, S_COUNT = range(6)
+S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_HALF, S_RCV, S_COUNT = range(8)
 
 
 @ti.data_oriented
-class VerletList:
-    def __init__(self, capacity: int, entries: int, skin: float, grid):
+class PairList:
+    def __init__(self, capacity: int, pairs: int, skin: float, grid):
         self.grid = grid
-        self.entries = int(entries)
+        self.pairs = int(pairs)
         self.skin = float(skin)
-        self.nbr = ti.field(ti.i32, (capacity, self.entries))
-        self.count = ti.field(ti.i32, capacity)
-        self.x_ref = ti.Vector.field(3, ti.f64, capacity)   # positions at the last build
-        self.dirty = ti.field(ti.i32, capacity)               # 1: row out of (order cell, id) order
+        n = capacity
+        self.own_start = ti.field(ti.i32, n)
+        self.own_cnt = ti.field(ti.i32, n)
+        self.old_start = ti.field(ti.i32, n)
+        self.old_cnt = ti.field(ti.i32, n)
+        self.new_cnt = ti.field(ti.i32, n)
+        self.rcv_start = ti.field(ti.i32, n)
+        self.rcv_cnt = ti.field(ti.i32, n)
+        self.pj = ti.field(ti.i32, 2 * self.pairs)     # partner of each owned pair, two halves (ping-pong)
+        self.rcv_j = ti.field(ti.i32, self.pairs)       # owner of each received pair
+        self.rcv_p = ti.field(ti.i32, self.pairs)       # its position in the owner's row (in the current half)
+        self.x_ref = ti.Vector.field(3, ti.f64, n)      # positions at the last build
         self.state = ti.field(ti.i32, S_COUNT)
-        self.geo = ti.field(ti.f64, 2)                        # skin, (skin / 2)^2
+        self.geo = ti.field(ti.f64, 2)                  # skin, (skin / 2)^2
         self.geo[0] = self.skin
         self.geo[1] = (0.5 * self.skin) ** 2
-        self.state[S_NEED] = 1
-
-    def request(self):
-        """Rebuild at the next step (host side: the grains or their number changed)."""
         self.state[S_NEED] = 1
 
     @ti.func
@@ -57,76 +61,154 @@ class VerletList:
             self.state[S_NEED] = 1      # every writer writes 1: a benign race
 
     @ti.func
-    def order_key(self, j, x, order_grid: ti.template(), nz_order):
-        """(cell of grain j in the order grid, j) as one integer."""
-        c = order_grid.cell_index(order_grid.cell_coords_clamped(x[j], nz_order))
-        return ti.cast(c, ti.i64) * ti.cast(x.shape[0], ti.i64) + j
+    def base(self):
+        """Offset of the current half of the per-pair arrays."""
+        return self.state[S_HALF] * self.pairs
 
     @ti.func
-    def sort_row(self, i, x, order_grid: ti.template(), nz_order):
-        """Insertion sort of row i by (order cell of j at the current positions, j)."""
-        cnt = self.count[i]
-        for a in range(1, cnt):
-            j = self.nbr[i, a]
-            kj = self.order_key(j, x, order_grid, nz_order)
-            b = a - 1
-            while b >= 0:
-                jb = self.nbr[i, b]
-                if self.order_key(jb, x, order_grid, nz_order) <= kj:
-                    break
-                self.nbr[i, b + 1] = jb
-                b -= 1
-            self.nbr[i, b + 1] = j
+    def _within(self, kk, xi, ri):
+        """Is the grain at position kk of the cell order within the list cutoff of (xi, ri)?"""
+        d = xi - self.grid.sorted_x[kk]
+        rc = ti.cast(ri + self.grid.sorted_r[kk], ti.f64) + self.geo[0]
+        return d.dot(d) < rc * rc
 
     @ti.func
-    def mark_rows(self, i):
-        """Grain i changed order cell: the rows that list it (its own neighbours' rows) need a re-sort."""
-        for k in range(self.count[i]):
-            self.dirty[self.nbr[i, k]] = 1      # every writer writes 1: a benign race
-
-    @ti.func
-    def begin(self, x, n, nz, go):
-        """Top of the step kernel: if a rebuild is due (go = state[S_NEED] read by the caller), bin the grains;
-        each grain's row is then rebuilt inside the force loop (``build_row``), so that a step without a
-        rebuild runs no extra parallel loop (each costs a thread-pool round trip)."""
-        self.grid.build(x, n * go, nz * go)
-        if go != 0:
-            self.state[S_LAST_MAX] = 0
-
-    @ti.func
-    def build_row(self, i, x, radius, nz, order_grid: ti.template(), order_cell: ti.template(), nz_order,
-                  ordered: ti.template()):
-        """Row i from the 27 cells around grain i; ``order_cell[i]`` := grain i's order cell."""
+    def _scan_owned(self, i, x, radius, nz, nb, write: ti.template()):
+        """Count (write False) or list (write True, into the half at nb, from own_start[i]) the pairs grain i
+        owns: the grains j > i within the cutoff in the 27 cells around it."""
         xi = x[i]
         ri = radius[i]
-        skin = self.geo[0]
-        cnt = 0
+        so = self.own_start[i]
+        no = 0
         c = self.grid.cell_coords_clamped(xi, nz)
         for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
             lo, hi = self.grid.row_range(c, dy, dz, nz)
             for kk in range(lo, hi):
                 j = self.grid.sorted_id[kk]
-                if j != i:
-                    d = xi - x[j]
-                    rc = ti.cast(ri + radius[j], ti.f64) + skin
-                    if d.dot(d) < rc * rc:
-                        if cnt < self.entries:
-                            self.nbr[i, cnt] = j
-                        cnt += 1
-        if cnt > self.entries:
-            self.state[S_OVERFLOW] = 1
-            ti.atomic_max(self.state[S_MAX], cnt)
-        ti.atomic_max(self.state[S_LAST_MAX], cnt)
-        self.count[i] = ti.min(cnt, self.entries)
-        self.x_ref[i] = xi
-        self.dirty[i] = 0
-        order_cell[i] = order_grid.cell_index(order_grid.cell_coords_clamped(xi, nz_order))
-        if ti.static(ordered):
-            self.sort_row(i, x, order_grid, nz_order)
+                if j > i:
+                    if self._within(kk, xi, ri):
+                        if ti.static(write):
+                            if so + no < self.pairs:
+                                self.pj[nb + so + no] = j
+                                no += 1
+                        else:
+                            no += 1
+        return no
 
     @ti.func
-    def end(self, go):
-        """After the force loop, before the integration (which may request the next rebuild)."""
-        if go != 0:
-            self.state[S_BUILDS] += 1
-            self.state[S_NEED] = 0
+    def _sort(self, arr: ti.template(), lo, cnt):
+        """Insertion sort of arr[lo .. lo + cnt) (a few entries)."""
+        for a in range(1, cnt):
+            v = arr[lo + a]
+            b = a - 1
+            while b >= 0:
+                if arr[lo + b] <= v:
+                    break
+                arr[lo + b + 1] = arr[lo + b]
+                b -= 1
+            arr[lo + b + 1] = v
+
+    @ti.func
+    def find_old(self, i, j, ob):
+        """Position (in the previous half at ob) of pair (i, j) in i's previous row, or -1."""
+        found = -1
+        lo = ob + self.old_start[i]
+        for k in range(self.old_cnt[i]):
+            if self.pj[lo + k] == j:
+                found = lo + k
+                break
+        return found
+
+    @ti.func
+    def rebuild(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), has_spring: ti.template(),
+                has_roll: ti.template()):
+        """Rebuild the list for the first n grains, moving each pair's history (the per-pair ``spring`` and
+        ``roll`` arrays, where present) to its new slot; a pair that is new starts from zero.
+
+        Each grain lists the pairs it owns (a count, a serial scan for the offsets, a fill: each looks only
+        at the neighbours with a higher id); the received parts are then scattered from the owned ones (an
+        atomic count per receiver, a scan, an atomic fill) and each is sorted by owner id, so that their
+        order does not depend on the threads."""
+        self.grid.build(x, radius, n, nz)
+        for i in range(n):
+            self.new_cnt[i] = self._scan_owned(i, x, radius, nz, 0, False)
+            self.rcv_cnt[i] = 0
+            self.x_ref[i] = x[i]
+        ob = self.state[S_HALF] * self.pairs
+        half = 1 - self.state[S_HALF]
+        self.state[S_HALF] = half
+        nb = half * self.pairs
+        self.state[S_LAST] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            so = self.state[S_LAST]
+            self.old_start[i] = self.own_start[i]
+            self.old_cnt[i] = self.own_cnt[i]
+            self.own_start[i] = so
+            self.state[S_LAST] = so + self.new_cnt[i]
+        total = self.state[S_LAST]
+        if total > self.pairs:
+            self.state[S_OVERFLOW] = 1
+        ti.atomic_max(self.state[S_MAX], total)
+        for i in range(n):
+            no = self._scan_owned(i, x, radius, nz, nb, True)
+            self.own_cnt[i] = no          # less than counted only when the list overflowed (flagged)
+            lo = nb + self.own_start[i]
+            self._sort(self.pj, lo, no)
+            for k in range(no):
+                q = lo + k
+                j = self.pj[q]
+                ti.atomic_add(self.rcv_cnt[j], 1)
+                old = self.find_old(i, j, ob)
+                if ti.static(has_spring):
+                    spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    if old >= 0:
+                        spring[q] = spring[old]
+                if ti.static(has_roll):
+                    roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                    if old >= 0:
+                        roll[q] = roll[old]
+        self.state[S_RCV] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            sr = self.state[S_RCV]
+            self.rcv_start[i] = sr
+            self.state[S_RCV] = sr + self.rcv_cnt[i]
+            self.new_cnt[i] = 0               # from here: received entries written so far
+        for i in range(n):
+            lo = self.own_start[i]
+            for k in range(self.own_cnt[i]):
+                j = self.pj[nb + lo + k]
+                c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
+                self.rcv_j[c] = i
+                self.rcv_p[c] = lo + k
+        for i in range(n):       # received part in ascending owner id (its pair position moves along)
+            lo = self.rcv_start[i]
+            for a in range(1, self.rcv_cnt[i]):
+                vj = self.rcv_j[lo + a]
+                vp = self.rcv_p[lo + a]
+                b = a - 1
+                while b >= 0:
+                    if self.rcv_j[lo + b] <= vj:
+                        break
+                    self.rcv_j[lo + b + 1] = self.rcv_j[lo + b]
+                    self.rcv_p[lo + b + 1] = self.rcv_p[lo + b]
+                    b -= 1
+                self.rcv_j[lo + b + 1] = vj
+                self.rcv_p[lo + b + 1] = vp
+        self.state[S_BUILDS] += 1
+        self.state[S_NEED] = 0
+
+    @ti.func
+    def forget(self, start, count, n):
+        """Grains start .. start+count-1 are new: no pair of the current list carries history to them."""
+        nb = self.state[S_HALF] * self.pairs
+        for i in range(n):
+            if start <= i < start + count:
+                self.own_cnt[i] = 0
+            else:
+                lo = nb + self.own_start[i]
+                for k in range(self.own_cnt[i]):
+                    j = self.pj[lo + k]
+                    if start <= j < start + count:
+                        self.pj[lo + k] = -1

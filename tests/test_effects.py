@@ -307,15 +307,15 @@ def test_newton_third_law_in_a_packing(ti_f64, law):
 
 def test_rolling_torques_cancel_pairwise(ti_f64):
     """Rolling resistance alone (no friction) in a packing of 64 spinning grains away from the walls: the only
-    torques are the rolling springs and dashpots, each contact's two sides equal and opposite (contact.py:
-    every input changes sign or is symmetric in i, j), so the torques sum to zero to round-off; rolling without
-    grain friction still keeps per-contact history slots."""
+    torques are the rolling springs and dashpots, each contact's two sides equal and opposite (the owner's
+    torque, negated, for its partner), so the torques sum to zero to round-off; rolling without grain friction
+    still keeps a rolling angle per pair and no tangential spring."""
     rng = np.random.default_rng(1)
     d, n = 0.004, 64
     scene = scene_for(law="linear", n=n, d=d, E=1e7, e=0.5, mu=0.4, mu_r=0.3, gf=False, rot=True, roll=True,
                       D=0.2, H=0.2)
     _, eng = build(scene)
-    assert not eng.grain_friction and eng.history
+    assert not eng.grain_friction and hasattr(eng, "roll") and not hasattr(eng, "spring")
     g = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.97 * d
     x = g + rng.uniform(-0.02, 0.02, g.shape) * d + [0, 0, 0.05]
     place(eng, x, rng.normal(0, 0.05, x.shape), rng.normal(0, 20, x.shape))
@@ -323,7 +323,7 @@ def test_rolling_torques_cancel_pairwise(ti_f64):
         eng.step(n, 1e-6, 10)
         tq = eng.tq.to_numpy()[:n]
         assert np.abs(tq.sum(0)).max() <= 1e-12 * np.abs(tq).sum()
-    assert np.abs(tq).sum() > 0 and eng.slot_count.to_numpy()[:n].max() > 0
+    assert np.abs(tq).sum() > 0 and len(eng.pair_history(n, "roll")) > 0
 
 
 def run_column(scene, steps=3000):
@@ -384,12 +384,12 @@ def test_air_drag_decays_velocity_exponentially(ti_f64):
 
 def test_effects_allocate_only_what_they_need(ti_f64):
     _, eng = build(scene_for(law="linear"), sensors=False)
-    for name in ("w", "tq", "inv_inertia", "partner", "spring", "spring_wall", "spring_base", "base_fz"):
+    for name in ("w", "tq", "inv_inertia", "spring", "roll", "mpair", "spring_wall", "spring_base", "base_fz"):
         assert not hasattr(eng, name), name
     _, eng = build(scene_for(law="linear", rot=True))          # rotation without anything to turn grains
     assert not eng.rotation and not hasattr(eng, "w")
     _, eng = build(scene_for(law="linear", gf=True, rot=True))
-    assert eng.rotation and hasattr(eng, "partner") and not hasattr(eng, "spring_wall")
+    assert eng.rotation and hasattr(eng, "spring") and not hasattr(eng, "spring_wall")
 
 
 def test_unknown_effect_and_rotation_conflicts_are_refused():

@@ -13,9 +13,15 @@ def brute_contacts(x, r):
 
 
 def engine_contacts(eng, n):
-    part = eng.partner.to_numpy()[:n]
-    cnt = eng.slot_count.to_numpy()[:n]
-    return {(i, int(part[i, k])) for i in range(n) for k in range(cnt[i])}
+    """The listed pairs that touched at the start of the last step (the pairs the force passes evaluated)."""
+    x = eng.x_old.to_numpy()[:n]
+    r = eng.radius.to_numpy()[:n]
+    out = set()
+    for i, j in eng.neighbour_pairs(n):
+        d = x[i] - x[j]
+        if 0.0 < d @ d < (r[i] + r[j]) ** 2:
+            out.add((i, j))
+    return out
 
 
 def random_packing(rng, n, D, H, d_lo, d_hi, on_cells=None):
@@ -58,7 +64,7 @@ def test_contacts_equal_brute_force(ti_f64, seed, poly):
     want = brute_contacts(x, r)
     got = engine_contacts(eng, n)
     assert len(want) > n        # a dense random packing: on average more than two contacts a grain
-    assert eng.diagnostics(n)["slot_overflow"] == 0
+    assert eng.diagnostics(n)["neighbour_overflow"] == 0
     assert not (got ^ want), sorted(got ^ want)[:10]
 
 

@@ -4,8 +4,9 @@
 - After every grain moves by less than skin/2, no rebuild happens and every touching pair is still listed
   (two grains that touch now were within r_i + r_j + skin at the build); the contacts the force loop finds
   equal the brute-force contacts.  A move beyond skin/2 triggers a rebuild at the next step.
-- A forced rebuild changes no force, and skin 0 and skin 0.3 give the same pour, bitwise: each row is kept in
-  (order cell, id) order, so a grain sums its contact forces in the same order whenever its list was built.
+- A forced rebuild changes no force, and skin 0 and skin 0.3 give the same pour, bitwise: both parts of each
+  row are kept in ascending partner id, so a grain sums its contact forces in the same order whenever its list
+  was built; the tangential springs are carried over a rebuild unchanged.
 - A list that is too short raises the overflow flag and the guard stops the run.
 """
 import numpy as np
@@ -67,7 +68,7 @@ def test_list_is_every_pair_within_the_cutoff_and_survives_motion_below_half_the
     assert eng.neighbour_pairs(n) == brute_within(eng.positions(n), r, skin)
 
 
-def pour(skin, steps, seed=3, n=300, ordered=True):
+def pour(skin, steps, seed=3, n=300):
     """n grains on a jittered lattice falling at up to 0.3 m/s onto the base and each other (frictional)."""
     from dataclasses import replace
     scene = make_scene(n=n, D=0.03, H=0.2, d=0.004, dt=1e-5, e=0.5)
@@ -75,7 +76,7 @@ def pour(skin, steps, seed=3, n=300, ordered=True):
     from taichi_silo.engine import Engine
     from taichi_silo.model import Model
     model = Model.from_scene(scene)
-    eng = Engine(model, ordered_sums=ordered)
+    eng = Engine(model)
     rng = np.random.default_rng(seed)
     g = np.arange(-0.0105, 0.0106, 0.0042)
     pts = np.array([(a, b, c) for c in np.arange(0.003, 0.2, 0.0042) for b in g for a in g
@@ -107,7 +108,7 @@ def test_forced_rebuild_changes_no_force(ti_f64):
 def test_skin_zero_and_skin_positive_give_the_same_pour(ti_f64):
     """Skin 0 rebuilds whenever a grain moves; skin 0.3 d every few hundred steps: the lists differ (skin 0.3
     lists grains that do not touch) but the touching pairs and the order of their sums are the same, so the
-    trajectories are identical; the unordered variant (``ordered_sums=False``) agrees to round-off."""
+    trajectories are identical."""
     _, a, steps = pour(0.0, 3000)
     _, b, _ = pour(0.3, 3000)
     n = 300
@@ -119,9 +120,9 @@ def test_skin_zero_and_skin_positive_give_the_same_pour(ti_f64):
     assert da["max_overlap_ratio"] > 0.001                     # the grains did collide
     assert np.array_equal(b.positions(n), a.positions(n)) and np.array_equal(b.velocities(n), a.velocities(n))
     assert np.array_equal(b.spins(n), a.spins(n))
-    _, c, _ = pour(0.3, 3000, ordered=False)
-    c.step(n, 1e-5, steps)
-    np.testing.assert_allclose(c.positions(n), a.positions(n), rtol=0, atol=1e-10)
+    sa, sb = a.pair_history(n), b.pair_history(n)
+    assert len(sa) > 20 and sa.keys() == sb.keys()
+    assert all(np.array_equal(sa[k], sb[k]) for k in sa)
 
 
 def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
@@ -131,7 +132,7 @@ def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
     from taichi_silo.model import Model
     scene = make_scene(n=20, D=0.03, H=0.1, d=0.004, dt=1e-9)
     model = Model.from_scene(scene)
-    model.neighbours = 4                       # too short for a grain with 6 neighbours
+    model.pair_capacity = 4                    # too short for a grain with 6 neighbours
     eng = Engine(model)
     c = np.array([0.0, 0.0, 0.01])
     pts = [c] + [c + 0.004 * np.array(v) for v in np.vstack([np.eye(3), -np.eye(3)])]
@@ -139,6 +140,7 @@ def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
     eng.step(7, 1e-12, 1)
     d = eng.diagnostics(7)
     assert d["neighbour_overflow"] == 1 and d["neighbour_needed"] == 6 and d["neighbour_capacity"] == 4
+    assert eng.neighbour_pairs(7) <= {(0, k) for k in range(1, 7)} | {(k, 0) for k in range(1, 7)}
     run = SimpleNamespace(step_count=10, sim_time=1e-4, dt=1e-9, energy_ref=None, engine=eng)
     with pytest.raises(UnstableRun, match="more than the list holds"):
         check_state(run, d)
