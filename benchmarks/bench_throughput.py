@@ -216,6 +216,7 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
     """Per-step ms of the engine's pieces, each in a kernel of its own (the engine runs the two passes in
     one kernel, and the list rebuild in another, launched only when a rebuild is due)."""
     nz = eng.nz
+    serial = n < eng.serial_below
 
     @ti.kernel
     def k_bin(n: ti.i32, nz: ti.i32):
@@ -223,11 +224,11 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_pairs(n: ti.i32, dt: float):
-        eng._pairs(n, dt)
+        eng._pairs(n, dt, serial)
 
     @ti.kernel
     def k_gather_integrate(n: ti.i32, dt: float):
-        eng._gather_integrate(n, dt)
+        eng._gather_integrate(n, dt, serial)
 
     touch = ti.field(ti.i32, ())
 
@@ -260,7 +261,7 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
     b0 = eng.neighbour_stats()["neighbour_rebuilds"]
     res = dict(step=timed(eng.step, n, dt, 1))
     res["rebuild_interval"] = (reps + 1) / max(1, eng.neighbour_stats()["neighbour_rebuilds"] - b0)
-    res.update(rebuild=timed(eng._rebuild, n, nz), binning=timed(k_bin, n, nz), pairs=timed(k_pairs, n, dt),
+    res.update(rebuild=timed(eng._rebuild, n, nz, serial), binning=timed(k_bin, n, nz), pairs=timed(k_pairs, n, dt),
                gather_integrate=timed(k_gather_integrate, n, dt), empty_launch=timed(k_empty))
     eng.rebuild_neighbours()
     eng.step(n, dt, 1)

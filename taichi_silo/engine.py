@@ -12,6 +12,9 @@ Contract
   omega += alpha dt (pass 2).  No atomics: each grain sums its own forces, in ascending partner id, so every
   run is reproducible and Newton's third law holds exactly.  Pass 2 reads the partners' positions from a
   copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.
+- On the CPU each parallel loop costs a thread-pool round trip (50-120 us on these machines), so with one
+  thread, or fewer than ``SERIAL_BELOW`` active grains, the loops run serially on the calling thread (the
+  same arithmetic in the same order: results are identical either way).
 - Positions ``x`` are f64 in both precisions; everything else (velocities, forces, springs, parameters) is in
   the working precision.  Relative vectors (grain to grain, grain to wall) are formed in f64 and then cast,
   so f32 resolves a contact's overlap as well far from the origin as near it.
@@ -50,6 +53,10 @@ P_ESTAR = P_MUR + NP        # Hertz E*, + pair index
 P_GSTAR = P_ESTAR + NP      # Hertz G*, + pair index
 P_COUNT = P_GSTAR + NP
 GG, GW, GB = range(3)
+
+# CPU, more than one thread: below this many active grains a step runs its loops serially (each parallel loop
+# costs a thread-pool round trip of about 50-120 us here, more than the work it shares; docs/performance.md)
+SERIAL_BELOW = 2500
 
 # diagnostics slots
 (D_EK, D_EP, D_NONFINITE, D_OUTSIDE, D_OVERLAP, D_OVERLAP_I, D_VMAX, D_ZTOP, D_NONFINITE_I, D_OUTSIDE_I,
@@ -130,6 +137,11 @@ class Engine:
         self.nz = model.dims[2]
         self._list_n = -1            # active count of the last step (a new count forces a list rebuild)
         self._need = True            # host side: rebuild the list before the next step
+        cfg = ti.lang.impl.current_cfg()
+        on_cpu = cfg.arch in (ti.x64, ti.arm64)
+        # CPU: below this many active grains the loops run serially on the calling thread (module docstring)
+        self.serial_below = (0 if not on_cpu else
+                             (1 << 30) if cfg.cpu_max_num_threads <= 1 else SERIAL_BELOW)
         self.steps_done = 0
         self._upload(model)
 
@@ -205,10 +217,11 @@ class Engine:
         if n_active != self._list_n:
             self._need = True
             self._list_n = n_active
+        serial = n_active < self.serial_below
         for _ in range(steps):
             if self._need:
-                self._rebuild(n_active, nz)
-            self._need = self._step(n_active, dt) != 0
+                self._rebuild(n_active, nz, serial)
+            self._need = self._step(n_active, dt, serial) != 0
         self.steps_done += steps
 
     def rebuild_neighbours(self):
@@ -331,13 +344,14 @@ class Engine:
                 self.diag[D_ZTOP] = top
 
     @ti.kernel
-    def _rebuild(self, n: ti.i32, nz: ti.i32):
-        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.grain_friction, self.rolling)
+    def _rebuild(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
+        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.grain_friction, self.rolling,
+                        serial)
 
     @ti.kernel
-    def _step(self, n: ti.i32, dt: float) -> ti.i32:
-        self._pairs(n, dt)
-        self._gather_integrate(n, dt)
+    def _step(self, n: ti.i32, dt: float, serial: ti.template()) -> ti.i32:
+        self._pairs(n, dt, serial)
+        self._gather_integrate(n, dt, serial)
         return self.nl.state[S_NEED]
 
     @ti.func
@@ -395,12 +409,13 @@ class Engine:
         return force, tq
 
     @ti.func
-    def _pairs(self, n, dt):
+    def _pairs(self, n, dt, serial: ti.template()):
         """Pass 1: each grain evaluates the pairs it owns, keeps their forces in the pair slots, and sums them
         (with their torques) as the first part of its own force."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
         nb = self.nl.base()
+        ti.loop_config(serialize=serial)
         for i in range(n):
             xi = self.x[i]
             self.x_old[i] = xi
@@ -462,12 +477,13 @@ class Engine:
                 self.tq[i] = ti_
 
     @ti.func
-    def _gather_integrate(self, n, dt):
+    def _gather_integrate(self, n, dt, serial: ti.template()):
         """Pass 2: each grain adds the negated forces of the pairs it receives (in ascending owner id), then
         the side wall and the base, and integrates."""
         big_r = self.pos64[0]
         z_base = self.pos64[1]
         gz = self.par[P_GZ]
+        ti.loop_config(serialize=serial)
         for i in range(n):
             xi = self.x_old[i]
             vi = self.v[i]

@@ -121,7 +121,7 @@ class PairList:
 
     @ti.func
     def rebuild(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), has_spring: ti.template(),
-                has_roll: ti.template()):
+                has_roll: ti.template(), serial: ti.template()):
         """Rebuild the list for the first n grains, moving each pair's history (the per-pair ``spring`` and
         ``roll`` arrays, where present) to its new slot; a pair that is new starts from zero.
 
@@ -130,6 +130,7 @@ class PairList:
         atomic count per receiver, a scan, an atomic fill) and each is sorted by owner id, so that their
         order does not depend on the threads."""
         self.grid.build(x, radius, n, nz)
+        ti.loop_config(serialize=serial)
         for i in range(n):
             self.new_cnt[i] = self._scan_owned(i, x, radius, nz, 0, False)
             self.rcv_cnt[i] = 0
@@ -150,6 +151,7 @@ class PairList:
         if total > self.pairs:
             self.state[S_OVERFLOW] = 1
         ti.atomic_max(self.state[S_MAX], total)
+        ti.loop_config(serialize=serial)
         for i in range(n):
             no = self._scan_owned(i, x, radius, nz, nb, True)
             self.own_cnt[i] = no          # less than counted only when the list overflowed (flagged)
@@ -175,6 +177,7 @@ class PairList:
             self.rcv_start[i] = sr
             self.state[S_RCV] = sr + self.rcv_cnt[i]
             self.new_cnt[i] = 0               # from here: received entries written so far
+        ti.loop_config(serialize=serial)
         for i in range(n):
             lo = self.own_start[i]
             for k in range(self.own_cnt[i]):
@@ -182,6 +185,7 @@ class PairList:
                 c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
                 self.rcv_j[c] = i
                 self.rcv_p[c] = lo + k
+        ti.loop_config(serialize=serial)
         for i in range(n):       # received part in ascending owner id (its pair position moves along)
             lo = self.rcv_start[i]
             for a in range(1, self.rcv_cnt[i]):

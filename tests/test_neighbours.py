@@ -144,3 +144,18 @@ def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
     run = SimpleNamespace(step_count=10, sim_time=1e-4, dt=1e-9, energy_ref=None, engine=eng)
     with pytest.raises(UnstableRun, match="more than the list holds"):
         check_state(run, d)
+
+
+def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
+    """Below SERIAL_BELOW grains (or on one thread) the step's loops run serially: the same arithmetic in the
+    same order, so the pour is bitwise the one the parallel loops give (each grain sums its own forces; the only
+    atomics, in the list rebuild, feed counts and a scatter that is sorted afterwards)."""
+    _, a, steps = pour(0.1, 2000)
+    _, b, _ = pour(0.1, 2000)
+    n = 300
+    a.serial_below, b.serial_below = 0, n + 1          # a: parallel loops, b: serial
+    a.step(n, 1e-5, steps)
+    b.step(n, 1e-5, steps)
+    assert a.diagnostics(n)["max_overlap_ratio"] > 0.001 and a.neighbour_stats()["neighbour_rebuilds"] > 3
+    assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
+    assert a.pair_history(n).keys() == b.pair_history(n).keys()
