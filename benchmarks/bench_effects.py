@@ -63,7 +63,7 @@ pour_height = 0.0
 OFF = dict(grain_friction=False, wall_friction=False, base_friction=False, rotation=False)
 COMBOS = [
     ("gravity + linear normal (minimal)", "linear", dict(OFF)),
-    ("+ grain-grain friction (rotation, history slots)", "linear", dict(OFF, grain_friction=True, rotation=True)),
+    ("+ grain-grain friction (rotation, per-pair springs)", "linear", dict(OFF, grain_friction=True, rotation=True)),
     ("+ wall and base friction", "linear", dict(rotation=True)),
     ("+ rolling resistance", "linear", dict(rotation=True, rolling_resistance=True)),
     ("+ attraction cap + air drag (all linear)", "linear",

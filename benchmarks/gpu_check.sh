@@ -5,8 +5,8 @@
 # UNTESTED: written on a machine without a GPU.  If Taichi finds no GPU it falls back to the CPU and says so
 # on stderr; this script then stops (the numbers would be CPU numbers).
 # The engine rebuilds its Verlet list only when a grain has moved skin/2 ([contact] neighbour_skin, default
-# 0.1 d); a rebuild bins grains with serial loops (one GPU thread: slow for N ~ 1e6 on a GPU, but only once per
-# rebuild; the table's "steps per rebuild" says how often).  SKIN=0.3 bash benchmarks/gpu_check.sh tries
+# 0.1 d); a rebuild bins grains and computes the half list's row offsets with serial loops (one GPU thread: slow
+# for N ~ 1e6 on a GPU, but only once per rebuild; the table's "steps per rebuild" says how often).  SKIN=0.3 bash benchmarks/gpu_check.sh tries
 # another skin (fewer rebuilds, longer lists).
 # Usage: bash benchmarks/gpu_check.sh [N list, default 10000,200000,1000000,2000000] [python]
 set -euo pipefail
