@@ -220,7 +220,7 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_bin(n: ti.i32, nz: ti.i32):
-        eng.grid.build(eng.x, eng.radius, n, nz)
+        eng.grid.build(eng.x, n, nz)
 
     @ti.kernel
     def k_pairs(n: ti.i32, dt: float):
@@ -234,13 +234,12 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_contacts(n: ti.i32):  # touching pairs, from the list
-        nb = eng.nl.base()
         for i in range(n):
             xi = eng.x[i]
             ri = eng.radius[i]
             lo = eng.nl.own_start[i]
             for q in range(lo, lo + eng.nl.own_cnt[i]):
-                j = eng.nl.pj[nb + q]
+                j = eng.nl.pj[q]
                 d = xi - eng.x[j]
                 rs = ri + eng.radius[j]
                 if d.dot(d) < rs * rs:

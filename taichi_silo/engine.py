@@ -13,8 +13,10 @@ Contract
   run is reproducible and Newton's third law holds exactly.  Pass 2 reads the partners' positions from a
   copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.
 - On the CPU each parallel loop costs a thread-pool round trip (50-120 us on these machines), so with one
-  thread, or fewer than ``SERIAL_BELOW`` active grains, the loops run serially on the calling thread (the
-  same arithmetic in the same order: results are identical either way).
+  thread, or fewer than ``SERIAL_BELOW`` active grains, the loops run serially on the calling thread: the
+  same arithmetic in the same order, but compiled separately, and Taichi's fast math lets LLVM contract the
+  two differently, so the results agree to round-off, not bitwise (a run on one thread and the same run on
+  two differ at round-off once it has SERIAL_BELOW grains; each run is reproducible on its thread count).
 - Positions ``x`` are f64 in both precisions; everything else (velocities, forces, springs, parameters) is in
   the working precision.  Relative vectors (grain to grain, grain to wall) are formed in f64 and then cast,
   so f32 resolves a contact's overlap as well far from the origin as near it.
@@ -23,7 +25,7 @@ Contract
   serial loop (reproducible).
 - Overflow of the Verlet list's pair pool raises a flag that ``diagnostics()`` reports (the guards stop
   the run); nothing is dropped silently.  The tangential spring and rolling angle of a contact live in its
-  pair slot (one copy per pair, kept by the owner).  ``diagnostics()`` also reports the list
+  pair slot (one copy per pair, kept by the owner; a list rebuild moves it to the pair's new slot).  ``diagnostics()`` also reports the list
   rebuilds so far and the mean interval between them.
 
 Contact laws (taichi_silo/contact.py, PHYSICS.md section 3): ``[contact] law`` picks linear spring-dashpot or
@@ -41,7 +43,7 @@ import taichi as ti
 from .contact import hertz_force, linear_force, rolling_torque
 from .grid import Grid
 from .model import PAIRS, Model
-from .neighbours import S_BUILDS, S_HALF, S_LAST, S_MAX, S_NEED, S_OVERFLOW, PairList
+from .neighbours import S_BUILDS, S_LAST, S_MAX, S_NEED, S_OVERFLOW, PairList
 
 # indices into the parameter field
 P_GZ, P_R, P_ZB, P_KNA, P_KNB, P_KT, P_ETAT, P_TOP, P_GX, P_GY, P_CAP, P_DRAG = range(12)
@@ -108,12 +110,12 @@ class Engine:
             self.w = ti.Vector.field(3, float, n)
             self.tq = ti.Vector.field(3, float, n)
             self.inv_inertia = ti.field(float, n)
-        # per pair slot of the half list: the force on the owner this step; history in two halves (neighbours.py)
+        # per pair slot of the half list: the force on the owner this step, the history (neighbours.py)
         self.fpair = ti.Vector.field(3, float, npairs)
         if self.grain_friction:
-            self.spring = ti.Vector.field(3, float, 2 * npairs)
+            self.spring = ti.Vector.field(3, float, npairs)
         if self.rolling:       # rolling angle per contact (elastic-plastic rolling spring, contact.py)
-            self.roll = ti.Vector.field(3, float, 2 * npairs)
+            self.roll = ti.Vector.field(3, float, npairs)
             self.mpair = ti.Vector.field(3, float, npairs)     # rolling torque on the owner this step
             self.roll_wall = ti.Vector.field(3, float, n)
             self.roll_base = ti.Vector.field(3, float, n)
@@ -128,6 +130,7 @@ class Engine:
         self._roll_base = self.roll_base if self.rolling else self.x
         self._spring = self.spring if self.grain_friction else self.x
         self._roll = self.roll if self.rolling else self.x
+        self._mpair = self.mpair if self.rolling else self.x
         self.par = ti.field(float, P_COUNT)
         self.diag = ti.field(ti.f64, D_COUNT)
         self.sums = ti.field(ti.f64, 4)
@@ -230,12 +233,10 @@ class Engine:
 
     def _owned(self, n: int):
         """(owner, partner, absolute slot) of every pair of the current list, as numpy arrays."""
-        st = self.nl.state.to_numpy()
-        base = int(st[S_HALF]) * self.nl.pairs
         start, cnt = self.nl.own_start.to_numpy()[:n], self.nl.own_cnt.to_numpy()[:n]
         pj = self.nl.pj.to_numpy()
         owner = np.repeat(np.arange(n), cnt)
-        slot = base + np.concatenate([np.arange(s, s + c) for s, c in zip(start, cnt)] or [np.zeros(0, int)])
+        slot = np.concatenate([np.arange(s, s + c) for s, c in zip(start, cnt)] or [np.zeros(0, int)])
         return owner, pj[slot], slot
 
     def neighbour_pairs(self, n: int) -> set:
@@ -345,8 +346,8 @@ class Engine:
 
     @ti.kernel
     def _rebuild(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
-        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.grain_friction, self.rolling,
-                        serial)
+        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
+                        self.grain_friction, self.rolling, serial)
 
     @ti.kernel
     def _step(self, n: ti.i32, dt: float, serial: ti.template()) -> ti.i32:
@@ -414,7 +415,6 @@ class Engine:
         (with their torques) as the first part of its own force."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
-        nb = self.nl.base()
         ti.loop_config(serialize=serial)
         for i in range(n):
             xi = self.x[i]
@@ -430,7 +430,7 @@ class Engine:
             ovl = 0.0
             lo = self.nl.own_start[i]
             for q in range(lo, lo + self.nl.own_cnt[i]):
-                j = self.nl.pj[nb + q]
+                j = self.nl.pj[q]
                 d = ti.cast(xi - self.x[j], float)      # relative vector in f64, then cast
                 dist2 = d.dot(d)
                 rj = self.radius[j]
@@ -448,29 +448,29 @@ class Engine:
                         v_c -= (ri * wi + rj * self.w[j]).cross(nrm)
                     s_old = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if ti.static(self.grain_friction):
-                        s_old = self.spring[nb + q]
+                        s_old = self.spring[q]
                     r_eff = ri * rj / rs
                     force, s_new, f_n = self._law(nrm, delta, v_c, m_eff, r_eff, k_n, GG, s_old, dt,
                                                   self.grain_friction)
                     if ti.static(self.grain_friction):
-                        self.spring[nb + q] = s_new
+                        self.spring[q] = s_new
                     self.fpair[q] = force
                     fi += force
                     if ti.static(self.rotation):
                         ti_ += (-ri * nrm).cross(force)
                     if ti.static(self.rolling):
-                        m_r, th_new = rolling_torque(nrm, wi - self.w[j], self.roll[nb + q], f_n,
+                        m_r, th_new = rolling_torque(nrm, wi - self.w[j], self.roll[q], f_n,
                                                      self.par[P_MUR + GG], r_eff, self._k_t(delta, r_eff, k_n, GG),
                                                      1.0 / (1.0 / self.inv_inertia[i] + mi * ri * ri)
                                                      + 1.0 / (1.0 / self.inv_inertia[j] + mj * rj * rj), dt)
-                        self.roll[nb + q] = th_new
+                        self.roll[q] = th_new
                         self.mpair[q] = m_r
                         ti_ += m_r
                 else:       # not touching: the contact (if there was one) has ended and forgets its history
                     if ti.static(self.grain_friction):
-                        self.spring[nb + q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                        self.spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if ti.static(self.rolling):
-                        self.roll[nb + q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                        self.roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
             self.f[i] = fi
             self.overlap[i] = ovl
             if ti.static(self.rotation):

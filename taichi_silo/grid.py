@@ -4,9 +4,7 @@ Contract
 - ``Grid(capacity, dims, cell, origin)`` allocates the cell arrays once; ``build(x, n)`` (a ``ti.func`` to be
   called at the top level of a kernel) bins the first n grains: atomic count per cell, serial exclusive scan
   (PRACTICE.md: no prefix-sum executor on the CPU backend; a serial scan of 1e5 cells costs well under a
-  millisecond), and a serial scatter so that ids within a cell are ascending (deterministic force order);
-  the scatter also copies each grain's position and radius into cell order, so that a scan of the cells
-  around a grain reads contiguous memory instead of jumping through the grain arrays.
+  millisecond), and a serial scatter so that ids within a cell are ascending (deterministic force order).
 - Cells are at least one largest grain diameter on each side, so every contact of a grain is found in the
   3 x 3 x 3 cells around it.  Cells are laid out x fastest, so the three cells of one (y, z) row are
   contiguous in ``sorted_id``: ``row_range(c, dy, dz)`` gives that slice.
@@ -31,8 +29,6 @@ class Grid:
             self.fill = ti.field(ti.i32, self.cell_count_total)
             self.cell_of = ti.field(ti.i32, capacity)
             self.sorted_id = ti.field(ti.i32, capacity)
-            self.sorted_x = ti.Vector.field(3, ti.f64, capacity)   # x and radius in cell order (contiguous scans)
-            self.sorted_r = ti.field(float, capacity)
         self.geom = ti.field(float, 6)     # origin xyz, 1 / cell edge xyz
         self.shape = ti.field(ti.i32, 3)
         self.geom.from_numpy(np.array(
@@ -73,9 +69,8 @@ class Grid:
         return lo, hi
 
     @ti.func
-    def build(self, x, radius, n, nz):
-        """Bin the first n grains into the lowest nz layers of cells (grains above go to the top layer), with
-        a copy of their positions and radii in cell order (``sorted_x``, ``sorted_r``).
+    def build(self, x, n, nz):
+        """Bin the first n grains into the lowest nz layers of cells (grains above go to the top layer).
 
         On the CPU every loop here is serial: each parallel loop costs a thread-pool round trip (about
         10-40 us on 2 cores), more than serially counting tens of thousands of grains.
@@ -99,10 +94,7 @@ class Grid:
         ti.loop_config(serialize=True)
         for i in range(n):
             c = self.cell_of[i]
-            p = self.start[c] + self.fill[c]
-            self.sorted_id[p] = i
-            self.sorted_x[p] = x[i]
-            self.sorted_r[p] = radius[i]
+            self.sorted_id[self.start[c] + self.fill[c]] = i
             self.fill[c] += 1
 
     def layers_below(self, z: float) -> int:

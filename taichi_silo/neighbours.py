@@ -1,4 +1,4 @@
-"""Verlet half list with a skin: each pair once, owned by its lower id, rebuilt only when grains moved far enough.
+"""Verlet half list with a skin: each pair listed once, by its lower id, rebuilt only when grains moved far enough.
 
 Contract
 - ``PairList(capacity, pairs, skin, grid)``: every pair (i, j) whose centres were within r_i + r_j + skin at
@@ -15,9 +15,9 @@ Contract
 - ``rebuild`` (a kernel body, called from the engine's rebuild kernel, which the host launches only when a
   rebuild is due): bin the grains (``Grid.build``, serial), count each grain's owned and received pairs
   (parallel), an exclusive scan (serial: no prefix-sum executor on the CPU backend), fill the rows
-  (parallel) and carry each pair's history over from the previous list, then (``link``) store for each
-  received entry where its pair lives.  Pair slots ping-pong between two halves of the per-pair arrays, so
-  the previous list's history is read while the new one is written.
+  (parallel) and carry each pair's history over from the previous list, then scatter the received entries.
+  The previous list's partners and histories are parked in arrays that are scratch between steps (the
+  received entries' owner ids, the per-pair forces of the step), so the history needs one copy only.
 - A rebuild is due when some grain has moved more than skin/2 since the last build (``moved``: so no pair can
   come into contact unlisted), or when the host asks (new grains, a new state, a new active count).  Skin 0:
   any motion triggers a rebuild; the list then holds exactly the touching pairs of each step.
@@ -26,7 +26,7 @@ Contract
 
 import taichi as ti
 
-S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_HALF, S_RCV, S_COUNT = range(8)
+S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_RCV, S_COUNT = range(7)
 
 
 @ti.data_oriented
@@ -43,9 +43,9 @@ class PairList:
         self.new_cnt = ti.field(ti.i32, n)
         self.rcv_start = ti.field(ti.i32, n)
         self.rcv_cnt = ti.field(ti.i32, n)
-        self.pj = ti.field(ti.i32, 2 * self.pairs)     # partner of each owned pair, two halves (ping-pong)
-        self.rcv_j = ti.field(ti.i32, self.pairs)       # owner of each received pair
-        self.rcv_p = ti.field(ti.i32, self.pairs)       # its position in the owner's row (in the current half)
+        self.pj = ti.field(ti.i32, self.pairs)          # partner of each owned pair
+        self.rcv_j = ti.field(ti.i32, self.pairs)       # owner of each received pair (during a rebuild: old pj)
+        self.rcv_p = ti.field(ti.i32, self.pairs)       # its position in the owner's row
         self.x_ref = ti.Vector.field(3, ti.f64, n)      # positions at the last build
         self.state = ti.field(ti.i32, S_COUNT)
         self.geo = ti.field(ti.f64, 2)                  # skin, (skin / 2)^2
@@ -61,20 +61,15 @@ class PairList:
             self.state[S_NEED] = 1      # every writer writes 1: a benign race
 
     @ti.func
-    def base(self):
-        """Offset of the current half of the per-pair arrays."""
-        return self.state[S_HALF] * self.pairs
-
-    @ti.func
-    def _within(self, kk, xi, ri):
-        """Is the grain at position kk of the cell order within the list cutoff of (xi, ri)?"""
-        d = xi - self.grid.sorted_x[kk]
-        rc = ti.cast(ri + self.grid.sorted_r[kk], ti.f64) + self.geo[0]
+    def _within(self, j, xi, ri, x, radius):
+        """Is grain j within the list cutoff of (xi, ri)?"""
+        d = xi - x[j]
+        rc = ti.cast(ri + radius[j], ti.f64) + self.geo[0]
         return d.dot(d) < rc * rc
 
     @ti.func
-    def _scan_owned(self, i, x, radius, nz, nb, write: ti.template()):
-        """Count (write False) or list (write True, into the half at nb, from own_start[i]) the pairs grain i
+    def _scan_owned(self, i, x, radius, nz, write: ti.template()):
+        """Count (write False) or list (write True, from own_start[i]) the pairs grain i
         owns: the grains j > i within the cutoff in the 27 cells around it."""
         xi = x[i]
         ri = radius[i]
@@ -86,10 +81,10 @@ class PairList:
             for kk in range(lo, hi):
                 j = self.grid.sorted_id[kk]
                 if j > i:
-                    if self._within(kk, xi, ri):
+                    if self._within(j, xi, ri, x, radius):
                         if ti.static(write):
                             if so + no < self.pairs:
-                                self.pj[nb + so + no] = j
+                                self.pj[so + no] = j
                                 no += 1
                         else:
                             no += 1
@@ -109,67 +104,73 @@ class PairList:
             arr[lo + b + 1] = v
 
     @ti.func
-    def find_old(self, i, j, ob):
-        """Position (in the previous half at ob) of pair (i, j) in i's previous row, or -1."""
+    def find_old(self, i, j):
+        """Position of pair (i, j) in i's previous row (parked in rcv_j during a rebuild), or -1."""
         found = -1
-        lo = ob + self.old_start[i]
+        lo = self.old_start[i]
         for k in range(self.old_cnt[i]):
-            if self.pj[lo + k] == j:
+            if self.rcv_j[lo + k] == j:
                 found = lo + k
                 break
         return found
 
     @ti.func
-    def rebuild(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), has_spring: ti.template(),
-                has_roll: ti.template(), serial: ti.template()):
+    def rebuild(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), park_s: ti.template(),
+                park_r: ti.template(), has_spring: ti.template(), has_roll: ti.template(), serial: ti.template()):
         """Rebuild the list for the first n grains, moving each pair's history (the per-pair ``spring`` and
-        ``roll`` arrays, where present) to its new slot; a pair that is new starts from zero.
+        ``roll`` arrays, where present) to its new slot; a pair that is new starts from zero.  ``park_s`` and
+        ``park_r`` are per-pair arrays the caller does not need between steps (the pair forces and rolling
+        torques of the last step): the old histories wait there while the new rows are written.
 
         Each grain lists the pairs it owns (a count, a serial scan for the offsets, a fill: each looks only
         at the neighbours with a higher id); the received parts are then scattered from the owned ones (an
         atomic count per receiver, a scan, an atomic fill) and each is sorted by owner id, so that their
         order does not depend on the threads."""
-        self.grid.build(x, radius, n, nz)
+        self.grid.build(x, n, nz)
         ti.loop_config(serialize=serial)
         for i in range(n):
-            self.new_cnt[i] = self._scan_owned(i, x, radius, nz, 0, False)
+            lo = self.own_start[i]
+            cnt = self.own_cnt[i]
+            self.old_start[i] = lo
+            self.old_cnt[i] = cnt
+            for q in range(lo, lo + cnt):        # park the previous row and its history
+                self.rcv_j[q] = self.pj[q]
+                if ti.static(has_spring):
+                    park_s[q] = spring[q]
+                if ti.static(has_roll):
+                    park_r[q] = roll[q]
+            self.own_cnt[i] = self._scan_owned(i, x, radius, nz, False)
             self.rcv_cnt[i] = 0
             self.x_ref[i] = x[i]
-        ob = self.state[S_HALF] * self.pairs
-        half = 1 - self.state[S_HALF]
-        self.state[S_HALF] = half
-        nb = half * self.pairs
         self.state[S_LAST] = 0
         ti.loop_config(serialize=True)
         for i in range(n):
             so = self.state[S_LAST]
-            self.old_start[i] = self.own_start[i]
-            self.old_cnt[i] = self.own_cnt[i]
             self.own_start[i] = so
-            self.state[S_LAST] = so + self.new_cnt[i]
+            self.state[S_LAST] = so + self.own_cnt[i]
         total = self.state[S_LAST]
         if total > self.pairs:
             self.state[S_OVERFLOW] = 1
         ti.atomic_max(self.state[S_MAX], total)
         ti.loop_config(serialize=serial)
         for i in range(n):
-            no = self._scan_owned(i, x, radius, nz, nb, True)
+            no = self._scan_owned(i, x, radius, nz, True)
             self.own_cnt[i] = no          # less than counted only when the list overflowed (flagged)
-            lo = nb + self.own_start[i]
+            lo = self.own_start[i]
             self._sort(self.pj, lo, no)
             for k in range(no):
                 q = lo + k
                 j = self.pj[q]
                 ti.atomic_add(self.rcv_cnt[j], 1)
-                old = self.find_old(i, j, ob)
+                old = self.find_old(i, j)
                 if ti.static(has_spring):
                     spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if old >= 0:
-                        spring[q] = spring[old]
+                        spring[q] = park_s[old]
                 if ti.static(has_roll):
                     roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if old >= 0:
-                        roll[q] = roll[old]
+                        roll[q] = park_r[old]
         self.state[S_RCV] = 0
         ti.loop_config(serialize=True)
         for i in range(n):
@@ -181,7 +182,7 @@ class PairList:
         for i in range(n):
             lo = self.own_start[i]
             for k in range(self.own_cnt[i]):
-                j = self.pj[nb + lo + k]
+                j = self.pj[lo + k]
                 c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
                 self.rcv_j[c] = i
                 self.rcv_p[c] = lo + k
@@ -206,12 +207,11 @@ class PairList:
     @ti.func
     def forget(self, start, count, n):
         """Grains start .. start+count-1 are new: no pair of the current list carries history to them."""
-        nb = self.state[S_HALF] * self.pairs
         for i in range(n):
             if start <= i < start + count:
                 self.own_cnt[i] = 0
             else:
-                lo = nb + self.own_start[i]
+                lo = self.own_start[i]
                 for k in range(self.own_cnt[i]):
                     j = self.pj[lo + k]
                     if start <= j < start + count:

@@ -47,7 +47,9 @@ def test_numpy_wall_force_equals_the_engines_next_step(ti_f64, law):
         per_grain = np.zeros(n)
         per_grain[wc["index"]] = wc["force"][:, 2]
         scale = np.abs(wc["force"]).max()
-        np.testing.assert_allclose(eng.wall_fz.to_numpy()[:n], per_grain, rtol=0, atol=1e-12 * scale)
+        # to 1e-10 of the largest force: Taichi's fast math contracts the law into FMAs where numpy rounds each step
+        # (the serial compilation used below SERIAL_BELOW grains differs from numpy by 6e-12 of it)
+        np.testing.assert_allclose(eng.wall_fz.to_numpy()[:n], per_grain, rtol=0, atol=1e-10 * scale)
         assert eng.wall_forces(n)[1] == pytest.approx(wc["f_t"][:, 2].sum(), rel=1e-10, abs=1e-14 * scale)
         eng.step(n, DT, 37)
 
