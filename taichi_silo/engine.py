@@ -14,9 +14,8 @@ Contract
   copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.
 - On the CPU each parallel loop costs a thread-pool round trip (50-120 us on these machines), so with one
   thread, or fewer than ``SERIAL_BELOW`` active grains, the loops run serially on the calling thread: the
-  same arithmetic in the same order, but compiled separately, and Taichi's fast math lets LLVM contract the
-  two differently, so the results agree to round-off, not bitwise (a run on one thread and the same run on
-  two differ at round-off once it has SERIAL_BELOW grains; each run is reproducible on its thread count).
+  same arithmetic in the same order, and with fast math off (runtime.py) the same bits, so a run does not
+  depend on its thread count.
 - Positions ``x`` are f64 in both precisions; everything else (velocities, forces, springs, parameters) is in
   the working precision.  Relative vectors (grain to grain, grain to wall) are formed in f64 and then cast,
   so f32 resolves a contact's overlap as well far from the origin as near it.

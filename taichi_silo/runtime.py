@@ -3,7 +3,7 @@
 Contract: ``init(arch, precision)`` initialises Taichi once per call (a second call resets it, which is what
 the tests rely on) and returns a ``RuntimeInfo`` naming the arch that was actually obtained.  ``arch="gpu"``
 asks Taichi for any GPU backend (cuda, vulkan, metal); if none is found it falls back to the CPU and says so.
-Nothing else in the package imports-and-initialises Taichi.
+Nothing else in the package imports-and-initialises Taichi.  Fast math is off (IEEE arithmetic as written).
 """
 from __future__ import annotations
 
@@ -48,7 +48,10 @@ def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: 
     if precision not in PRECISIONS:
         raise ValueError(f"precision {precision!r}: allowed {', '.join(PRECISIONS)}")
     fp = ti.f64 if precision == "f64" else ti.f32
-    kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug,
+    # fast_math off: IEEE arithmetic as written (no reassociation, no contraction into FMAs), so that the serial
+    # and the parallel compilation of a loop (engine.SERIAL_BELOW) give the same bits and results do not depend
+    # on the thread count; measured cost within the noise (docs/performance.md, fourth round)
+    kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, fast_math=False,
                   log_level=ti.WARN if quiet else ti.INFO, offline_cache=True)
     threads = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0")) or (os.cpu_count() or 1)
     want_gpu = arch == "gpu" and gpu_available()

@@ -56,7 +56,9 @@ def test_wall_friction_makes_the_apparent_mass_saturate(ti_f64):
     assert np.allclose(t["m_a_kg"] * G + t["wall_force_n"], weight, rtol=0.02)   # the column is at rest
     m_t, m_a = t["m_t_kg"], t["m_a_kg"]
     assert m_a[-1] / m_t[-1] < 0.8                      # well below the hydrostatic M_a = M_t
-    assert np.all(m_a <= m_t * 1.01)                    # no overshoot above the filled mass here
+    # as poured, a small column can read a little above its mass (the reverse-Janssen overshoot of rigid bases:
+    # up to 1.05 in the study's soybean tubes, docs/results.md); never more
+    assert np.all(m_a <= m_t * 1.05)
     half = len(m_t) // 2
     slope_first = (m_a[half] - m_a[0]) / (m_t[half] - m_t[0])
     slope_last = (m_a[-1] - m_a[half]) / (m_t[-1] - m_t[half])

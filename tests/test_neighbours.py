@@ -149,9 +149,11 @@ def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
 def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     """Below SERIAL_BELOW grains (or on one thread) the step's loops run serially: the same arithmetic in the
     same order (each grain sums its own forces; the only atomics, in the list rebuild, feed counts and a scatter
-    that is sorted afterwards), so the pour is the one the parallel loops give, the same contacts, positions to
-    round-off: Taichi's fast math lets LLVM contract the two compilations differently (on a 2k packing the
-    forces differed by 7e-15 N after one step; with ti.init(fast_math=False) they are bitwise equal)."""
+    that is sorted afterwards), so the pour is bitwise the one the parallel loops give, and a run does not
+    depend on its thread count.  This needs runtime.init's fast math off: with it on, LLVM contracted the two
+    compilations differently (forces 7e-15 N apart after one step on a 2k packing)."""
+    import taichi as ti
+    assert not ti.lang.impl.current_cfg().fast_math           # runtime.init turned it off
     _, a, steps = pour(0.1, 2000)
     _, b, _ = pour(0.1, 2000)
     n = 300
@@ -159,5 +161,6 @@ def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     a.step(n, 1e-5, steps)
     b.step(n, 1e-5, steps)
     assert a.diagnostics(n)["max_overlap_ratio"] > 0.001 and a.neighbour_stats()["neighbour_rebuilds"] > 3
-    np.testing.assert_allclose(a.positions(n), b.positions(n), rtol=0, atol=1e-9)
-    assert a.pair_history(n).keys() == b.pair_history(n).keys()
+    assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
+    sa, sb = a.pair_history(n), b.pair_history(n)
+    assert sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)

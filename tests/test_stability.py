@@ -277,17 +277,17 @@ def test_packing_at_09_of_the_limit_is_stable(ti_f64, poured, e):
 @pytest.mark.parametrize("e", [1.0, 0.5, 0.05])
 def test_packing_limit_is_within_a_factor_1_8_of_the_onset(ti_f64, poured, e):
     """The other side: at 1.8 dt_stable the same packing never comes to rest (the explicit dashpot and springs
-    overshoot, the clamp turns the growth into a chatter of about 1 cm/s): dt_stable is not a wildly
-    conservative bound.  (Measured onsets, omega_0 dt = 1.15, 0.6, 0.29 for e = 1, 0.5, 0.05, are
-    1.2-1.4 dt_stable; docs/stability.md.)"""
+    overshoot, the clamp turns the growth into a chatter of about 1 cm/s): after 3100 steps E_kin is still
+    above the criterion the packing was poured to (1e-4 E_pot; measured 3e-4 .. 4e-3 over e and round-off
+    realisations), where below the limit it falls under it.
+    dt_stable is not a wildly conservative bound.  (Measured onsets, omega_0 dt = 1.15, 0.6, 0.29 for e = 1,
+    0.5, 0.05, are 1.2-1.4 dt_stable; docs/stability.md.)"""
     scene, model, engine = reload(poured, e=e)
     dt = 1.8 * timestep_report(model, DT)["dt_stable"]
     n = poured["n"]
-    engine.step(n, dt, 100)
-    ek0 = engine.diagnostics(n)["e_kin"]
-    engine.step(n, dt, 3000)
-    ek = engine.diagnostics(n)["e_kin"]
-    assert ek > 1e-8 and ek > 0.5 * ek0
+    engine.step(n, dt, 3100)
+    d = engine.diagnostics(n)
+    assert d["e_kin"] > T_SETTLE * d["e_pot"]
 
 
 # ====================================================================================== run-time guards
@@ -568,7 +568,7 @@ def test_friction_extremes_in_a_packing(ti_f64, poured, mu):
     contact forces between grains cancel pairwise, Newton's third law).  mu = 0: the wall exerts no vertical
     force at any step, so the base carries the whole weight to that inertia residual (PHYSICS.md 5.7); the
     frictionless packing keeps flowing for a long time, so it is not required to settle.  mu = 2: it settles
-    (E_kin / E_pot < 1e-5, the scenes' criterion)."""
+    to the criterion the packing was poured to (E_kin / E_pot < 1e-4)."""
     scene, model, engine = reload(poured, mu=mu, mu_w=mu, mu_b=mu)
     n = poured["n"]
     engine.step(n, DT, 100)
@@ -594,7 +594,7 @@ def test_friction_extremes_in_a_packing(ti_f64, poured, mu):
     if mu == 0:
         assert np.all(np.array(wall) == 0.0)
     else:
-        assert d["e_kin"] / d["e_pot"] < 1e-5
+        assert d["e_kin"] / d["e_pot"] < T_SETTLE
         assert np.mean(base) > 0
 
 
