@@ -409,6 +409,14 @@ class Engine:
         return force, tq
 
     @ti.func
+    def _grain(self, i):
+        """Velocity, radius, mass and spin (zero without rotation) of grain i."""
+        wi = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        if ti.static(self.rotation):
+            wi = self.w[i]
+        return self.v[i], self.radius[i], self.mass[i], wi
+
+    @ti.func
     def _pairs(self, n, dt, serial: ti.template()):
         """Pass 1: each grain evaluates the pairs it owns, keeps their forces in the pair slots, and sums them
         (with their torques) as the first part of its own force."""
@@ -418,12 +426,7 @@ class Engine:
         for i in range(n):
             xi = self.x[i]
             self.x_old[i] = xi
-            vi = self.v[i]
-            ri = self.radius[i]
-            mi = self.mass[i]
-            wi = ti.Vector([0.0, 0.0, 0.0], dt=float)
-            if ti.static(self.rotation):
-                wi = self.w[i]
+            vi, ri, mi, wi = self._grain(i)
             fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
             ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
             ovl = 0.0
@@ -485,12 +488,7 @@ class Engine:
         ti.loop_config(serialize=serial)
         for i in range(n):
             xi = self.x_old[i]
-            vi = self.v[i]
-            ri = self.radius[i]
-            mi = self.mass[i]
-            wi = ti.Vector([0.0, 0.0, 0.0], dt=float)
-            if ti.static(self.rotation):
-                wi = self.w[i]
+            vi, ri, mi, wi = self._grain(i)
             fi = self.f[i]
             ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
             if ti.static(self.rotation):

@@ -104,6 +104,17 @@ class PairList:
             arr[lo + b + 1] = v
 
     @ti.func
+    def _offsets(self, cnt: ti.template(), start: ti.template(), n, total: ti.template()):
+        """start := exclusive prefix sum of cnt over the first n grains (serial: no prefix-sum executor on the
+        CPU backend); the sum in state[total]."""
+        self.state[total] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            s = self.state[total]
+            start[i] = s
+            self.state[total] = s + cnt[i]
+
+    @ti.func
     def find_old(self, i, j):
         """Position of pair (i, j) in i's previous row (parked in rcv_j during a rebuild), or -1."""
         found = -1
@@ -141,13 +152,9 @@ class PairList:
                     park_r[q] = roll[q]
             self.own_cnt[i] = self._scan_owned(i, x, radius, nz, False)
             self.rcv_cnt[i] = 0
+            self.new_cnt[i] = 0               # received entries written so far (the scatter below)
             self.x_ref[i] = x[i]
-        self.state[S_LAST] = 0
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            so = self.state[S_LAST]
-            self.own_start[i] = so
-            self.state[S_LAST] = so + self.own_cnt[i]
+        self._offsets(self.own_cnt, self.own_start, n, S_LAST)
         total = self.state[S_LAST]
         if total > self.pairs:
             self.state[S_OVERFLOW] = 1
@@ -171,13 +178,7 @@ class PairList:
                     roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if old >= 0:
                         roll[q] = park_r[old]
-        self.state[S_RCV] = 0
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            sr = self.state[S_RCV]
-            self.rcv_start[i] = sr
-            self.state[S_RCV] = sr + self.rcv_cnt[i]
-            self.new_cnt[i] = 0               # from here: received entries written so far
+        self._offsets(self.rcv_cnt, self.rcv_start, n, S_RCV)
         ti.loop_config(serialize=serial)
         for i in range(n):
             lo = self.own_start[i]
