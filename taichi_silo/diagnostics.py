@@ -76,7 +76,7 @@ def wall_contact_forces(engine, model, n: int, dt: float) -> dict:
     mu = pair.friction
     f_t = np.zeros_like(x)
     if getattr(engine, "wall_friction", False):
-        s = _f64(engine.spring_wall.to_numpy())[idx]
+        s = _f64(engine.grain_field("spring_wall", n))[idx]
         s_len = np.linalg.norm(s, axis=1)
         s_p = s - (s * nrm).sum(1)[:, None] * nrm
         sp_len = np.linalg.norm(s_p, axis=1)

@@ -70,6 +70,12 @@ SERIAL_BELOW = 2500
 # threads x CPU_BLOCK iterations gives each block exactly CPU_BLOCK iterations, and the first of each does the work.
 CPU_BLOCK = 512
 SPIN_MAX = 1 << 30      # a barrier that waits longer than this many polls (tens of seconds) stops the run
+# Spatial sort: from this many active grains, the grains are renumbered into cell order at a list rebuild when
+# the active count has changed or SORT_EVERY steps have passed since the last renumbering, so that grains close
+# in space are close in memory (a 50k packing in random order steps 2x slower than in cell order here;
+# docs/performance.md).  Below SORT_FROM everything fits in the caches and slots keep their ids.
+SORT_FROM = 4096
+SORT_EVERY = 1000
 
 # diagnostics slots
 (D_EK, D_EP, D_NONFINITE, D_OUTSIDE, D_OVERLAP, D_OVERLAP_I, D_VMAX, D_ZTOP, D_NONFINITE_I, D_OUTSIDE_I,
@@ -159,6 +165,19 @@ class Engine:
                              (1 << 30) if cfg.cpu_max_num_threads <= 1 else SERIAL_BELOW)
         self.threads = int(cfg.cpu_max_num_threads) if on_cpu else 1
         self.team = ti.field(ti.i32, 4)     # barrier count, steps done, barrier timeout (_steps_team)
+        # spatial sort (SORT_FROM): slot k holds grain ident[k]; perm[k] = the slot it came from at the last sort
+        self.ident = ti.field(ti.i32, n)
+        self.perm = ti.field(ti.i32, n)
+        self.sort_count = ti.field(ti.i32, 2 * self.grid.cell_count_total + 1)   # bins of _sort, + 1
+        self.sort_from = SORT_FROM
+        self.sort_every = SORT_EVERY
+        self._sorted_n = 0          # slots below this may hold other grains than their own (0: identity)
+        self._sorted_at = 0         # steps_done at the last sort
+        self.sorts = 0
+        # the per-grain state that lives from step to step, renumbered by a sort (the rest each step recomputes)
+        self._sorted_vec = [self.x, self.v] + [getattr(self, a) for a in (
+            "w", "spring_wall", "spring_base", "roll_wall", "roll_base") if hasattr(self, a)]
+        self._sorted_scalar = [self.radius, self.mass] + ([self.inv_inertia] if self.rotation else [])
         self.steps_done = 0
         self._upload(model)
 
@@ -182,6 +201,8 @@ class Engine:
             par[P_GSTAR + k] = m.g_star[name]
         self.par.from_numpy(par.astype(self.par.to_numpy().dtype))
         self.pos64.from_numpy(np.array([par[P_R], par[P_ZB], par[P_TOP]], dtype=np.float64))
+        self.ident.from_numpy(np.arange(self.capacity, dtype=np.int32))
+        self._sorted_n = 0
         self.radius.from_numpy(m.radius.astype(self.radius.to_numpy().dtype))
         self.mass.from_numpy(m.mass.astype(self.mass.to_numpy().dtype))
         if self.rotation:
@@ -194,7 +215,12 @@ class Engine:
         self.pos64[1] = z
 
     def insert(self, start, pos, vel):
-        """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities."""
+        """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities.  After a
+        spatial sort, only new grains may be inserted (start at or above the sorted ones); ``set_state``
+        renumbers everything back first."""
+        if start < self._sorted_n:
+            raise ValueError(f"insert at grain {start}: grains below {self._sorted_n} are renumbered by the "
+                             f"spatial sort; insert new grains from {self._sorted_n} on, or use set_state")
         self._insert(start, len(pos), np.ascontiguousarray(pos, dtype=np.float64),
                      np.ascontiguousarray(vel, dtype=np.float64))
         self._need = True
@@ -217,8 +243,11 @@ class Engine:
         self.nl.forget(start, count, self.capacity)
 
     def set_state(self, x, v, w=None):
-        """Overwrite the whole state (tests and benchmarks); history is cleared."""
+        """Overwrite the whole state (tests and benchmarks); history is cleared and the grains take their own
+        slots again (no spatial sort in effect until the next)."""
         n = len(x)
+        if self._sorted_n:
+            self._upload(self.model)     # radius, mass, inertia back in id order; ident the identity
         self.insert(0, x, v)
         if w is not None and self.rotation:
             wf = self.w.to_numpy()
@@ -239,7 +268,7 @@ class Engine:
             left = steps
             while left > 0:
                 if self._need:
-                    self._rebuild(n_active, nz, True)
+                    self._build_list(n_active, nz, True, steps - left)
                 r = self._steps_serial(n_active, dt, left)
                 left -= r >> 1
                 self._need = (r & 1) != 0
@@ -247,7 +276,7 @@ class Engine:
             left = steps
             while left > 0:
                 if self._need:
-                    self._rebuild(n_active, nz, False)
+                    self._build_list(n_active, nz, False, steps - left)
                 r = self._steps_team(n_active, dt, left)
                 if r & 2:
                     raise RuntimeError(f"a thread barrier of the step loop waited more than {SPIN_MAX} polls "
@@ -255,18 +284,32 @@ class Engine:
                 left -= r >> 2
                 self._need = (r & 1) != 0
         else:
-            for _ in range(steps):
+            for k in range(steps):
                 if self._need:
-                    self._rebuild(n_active, nz, serial)
+                    self._build_list(n_active, nz, serial, k)
                 self._need = self._step(n_active, dt, serial) != 0
         self.steps_done += steps
+
+    def _build_list(self, n: int, nz: int, serial: bool, done: int):
+        """Rebuild the Verlet list (due now), renumbering the grains into cell order first when a sort is due
+        (SORT_FROM); ``done``: steps of the current ``step`` call so far."""
+        now = self.steps_done + done
+        if n >= self.sort_from and (n != self._sorted_n or now - self._sorted_at >= self.sort_every):
+            self._sort(n, nz)
+            self._rebuild_sorted(n, nz, serial)
+            self._sorted_n = max(self._sorted_n, n)
+            self._sorted_at = now
+            self.sorts += 1
+        else:
+            self._rebuild(n, nz, serial)
 
     def rebuild_neighbours(self):
         """Rebuild the Verlet list at the next step whatever the grains' motion (tests)."""
         self._need = True
 
     def _owned(self, n: int):
-        """(owner, partner, absolute slot) of every pair of the current list, as numpy arrays."""
+        """(owner, partner, absolute slot) of every pair of the current list, as numpy arrays; owner and
+        partner are the grains' slots (``_ids()`` maps them to grain ids)."""
         start, cnt = self.nl.own_start.to_numpy()[:n], self.nl.own_cnt.to_numpy()[:n]
         pj = self.nl.pj.to_numpy()
         owner = np.repeat(np.arange(n), cnt)
@@ -274,30 +317,52 @@ class Engine:
         return owner, pj[slot], slot
 
     def neighbour_pairs(self, n: int) -> set:
-        """{(i, j)} of the current Verlet list, both orders (tests)."""
+        """{(i, j)} of the current Verlet list, both orders, in grain ids (tests)."""
         owner, partner, _ = self._owned(n)
+        ids = self._ids()
+        owner, partner = ids[owner], ids[partner]
         return {(int(i), int(j)) for i, j in zip(owner, partner)} | {(int(j), int(i)) for i, j in zip(owner, partner)}
 
     def pair_history(self, n: int, name: str = "spring") -> dict:
         """{(i, j): the pair's tangential spring (``spring``) or rolling angle (``roll``), i < j}, for the listed
-        pairs where it is not zero (tests); {} when the effect is off."""
+        pairs where it is not zero (tests); {} when the effect is off.  In grain ids, seen from grain i (the
+        owner slot keeps it seen from itself: the other way round it changes sign)."""
         if not hasattr(self, name):
             return {}
         owner, partner, slot = self._owned(n)
+        ids = self._ids()
         h = getattr(self, name).to_numpy()
-        return {(int(i), int(j)): h[q] for i, j, q in zip(owner, partner, slot) if np.any(h[q] != 0)}
+        out = {}
+        for a, b, q in zip(ids[owner], ids[partner], slot):
+            if np.any(h[q] != 0):
+                out[(int(a), int(b)) if a < b else (int(b), int(a))] = h[q] if a < b else -h[q]
+        return out
+
+    def _ids(self) -> np.ndarray:
+        """ident: the grain in each slot (the identity unless a spatial sort is in effect)."""
+        return self.ident.to_numpy() if self._sorted_n else np.arange(self.capacity)
+
+    def grain_field(self, name: str, n: int) -> np.ndarray:
+        """A per-grain field (``x``, ``v``, ``spring_wall``, ...) of grains 0 .. n-1, in grain id order whatever
+        the spatial sort has done to the slots."""
+        a = getattr(self, name).to_numpy()
+        if not self._sorted_n:
+            return a[:n]
+        out = np.empty_like(a)
+        out[self.ident.to_numpy()] = a
+        return out[:n]
 
     def positions(self, n: int) -> np.ndarray:
-        return self.x.to_numpy()[:n]
+        return self.grain_field("x", n)
 
     def velocities(self, n: int) -> np.ndarray:
-        return self.v.to_numpy()[:n]
+        return self.grain_field("v", n)
 
     def spins(self, n: int) -> np.ndarray:
-        return self.w.to_numpy()[:n] if self.rotation else np.zeros((n, 3))
+        return self.grain_field("w", n) if self.rotation else np.zeros((n, 3))
 
     def forces(self, n: int) -> np.ndarray:
-        return self.f.to_numpy()[:n]
+        return self.grain_field("f", n)
 
     def wall_forces(self, n):
         """(vertical force of the base on the grains, vertical force of the side wall on the grains), N."""
@@ -310,6 +375,9 @@ class Engine:
     def diagnostics(self, n: int) -> dict:
         self._diagnose(n)
         d = self.diag.to_numpy()
+        ids = self._ids()
+        for k in (D_OVERLAP_I, D_NONFINITE_I, D_OUTSIDE_I):     # slots -> grain ids
+            d[k] = ids[int(d[k])]
         return {"e_kin": d[D_EK], "e_pot": d[D_EP], "nonfinite": int(d[D_NONFINITE]),
                 "outside": int(d[D_OUTSIDE]), "max_overlap_ratio": d[D_OVERLAP],
                 "max_overlap_grain": int(d[D_OVERLAP_I]), "v_max": d[D_VMAX],
@@ -381,7 +449,58 @@ class Engine:
     @ti.kernel
     def _rebuild(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
         self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
-                        self.grain_friction, self.rolling, serial)
+                        self.grain_friction, self.rolling, serial, self.perm, False)
+
+    @ti.kernel
+    def _rebuild_sorted(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
+        """The rebuild after ``_sort``: each pair's history is looked up under the slots its grains had before."""
+        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
+                        self.grain_friction, self.rolling, serial, self.perm, True)
+
+    @ti.kernel
+    def _sort(self, n: ti.i32, nz: ti.i32):
+        """Renumber the first n grains in the order of thin layers: bins one cell wide in x and y and half a
+        cell high, x fastest, then y, then z (a serial counting sort, stable: the same on any thread count);
+        slot k takes the state of slot perm[k].  Half-cell layers measured 5-20 % faster than whole cells on a
+        settled 50k packing (docs/performance.md).  The pair list still refers to the old slots;
+        ``_rebuild_sorted`` follows at once.  Copies go through x_old (scratch between steps)."""
+        nx = self.grid.shape[0]
+        ny = self.grid.shape[1]
+        bins = nx * ny * 2 * nz
+        z0 = self.grid.geom[2]
+        inv_half = 2.0 * self.grid.geom[5]
+        ti.loop_config(serialize=True)
+        for b in range(bins + 1):
+            self.sort_count[b] = 0
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            c = self.grid.cell_coords(self.x[i])
+            zs = ti.min(ti.max(ti.cast(ti.floor((self.x[i][2] - z0) * inv_half), ti.i32), 0), 2 * nz - 1)
+            key = (zs * ny + c[1]) * nx + c[0]
+            self.grid.cell_of[i] = key
+            self.sort_count[key + 1] += 1
+        ti.loop_config(serialize=True)
+        for b in range(bins):
+            self.sort_count[b + 1] += self.sort_count[b]
+        ti.loop_config(serialize=True)
+        for i in range(n):
+            key = self.grid.cell_of[i]
+            self.perm[self.sort_count[key]] = i
+            self.sort_count[key] += 1
+        for a in ti.static(self._sorted_vec):
+            for k in range(n):
+                self.x_old[k] = ti.cast(a[self.perm[k]], ti.f64)
+            for k in range(n):
+                a[k] = ti.cast(self.x_old[k], a.dtype)
+        for a in ti.static(self._sorted_scalar):
+            for k in range(n):
+                self.x_old[k][0] = ti.cast(a[self.perm[k]], ti.f64)
+            for k in range(n):
+                a[k] = ti.cast(self.x_old[k][0], a.dtype)
+        for k in range(n):
+            self.nl.new_cnt[k] = self.ident[self.perm[k]]
+        for k in range(n):
+            self.ident[k] = self.nl.new_cnt[k]
 
     @ti.kernel
     def _step(self, n: ti.i32, dt: float, serial: ti.template()) -> ti.i32:

@@ -127,7 +127,8 @@ class PairList:
 
     @ti.func
     def rebuild(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), park_s: ti.template(),
-                park_r: ti.template(), has_spring: ti.template(), has_roll: ti.template(), serial: ti.template()):
+                park_r: ti.template(), has_spring: ti.template(), has_roll: ti.template(), serial: ti.template(),
+                perm: ti.template(), renumbered: ti.template()):
         """Rebuild the list for the first n grains, moving each pair's history (the per-pair ``spring`` and
         ``roll`` arrays, where present) to its new slot; a pair that is new starts from zero.  ``park_s`` and
         ``park_r`` are per-pair arrays the caller does not need between steps (the pair forces and rolling
@@ -136,7 +137,12 @@ class PairList:
         Each grain lists the pairs it owns (a count, a serial scan for the offsets, a fill: each looks only
         at the neighbours with a higher id); the received parts are then scattered from the owned ones (an
         atomic count per receiver, a scan, an atomic fill) and each is sorted by owner id, so that their
-        order does not depend on the threads."""
+        order does not depend on the threads.
+
+        ``renumbered``: the grains were renumbered since the last build (the engine's spatial sort): grain i of
+        the new numbering was grain ``perm[i]``, and a pair's history is found under the old numbers; where
+        the old owner was the other grain of the pair, the history changes sign (it is kept as seen from the
+        owner: the tangential displacement and rolling angle of i relative to j)."""
         self.grid.build(x, n, nz)
         ti.loop_config(serialize=serial)
         for i in range(n):
@@ -169,15 +175,26 @@ class PairList:
                 q = lo + k
                 j = self.pj[q]
                 ti.atomic_add(self.rcv_cnt[j], 1)
-                old = self.find_old(i, j)
+                old = -1
+                sign = 1.0
+                if ti.static(renumbered):
+                    oi = perm[i]
+                    oj = perm[j]
+                    if oi < oj:
+                        old = self.find_old(oi, oj)
+                    else:
+                        old = self.find_old(oj, oi)
+                        sign = -1.0
+                else:
+                    old = self.find_old(i, j)
                 if ti.static(has_spring):
                     spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if old >= 0:
-                        spring[q] = park_s[old]
+                        spring[q] = sign * park_s[old]
                 if ti.static(has_roll):
                     roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                     if old >= 0:
-                        roll[q] = park_r[old]
+                        roll[q] = sign * park_r[old]
         self._offsets(self.rcv_cnt, self.rcv_start, n, S_RCV)
         ti.loop_config(serialize=serial)
         for i in range(n):
