@@ -27,6 +27,15 @@ Contract
 - Walls exert forces through the same contact law: the cylinder's inner surface and the base plate.  Each
   grain stores the vertical force the base and the wall exert on it; ``wall_forces()`` sums them in f64 in a
   serial loop (reproducible).
+- Spatial sort: from ``SORT_FROM`` active grains, a list rebuild that finds the active count changed or
+  ``SORT_EVERY`` steps passed since the last sort first renumbers the active grains into the order of thin
+  cell layers (``_sort``), so that grains close in space are close in memory (a settled 50k packing listed in
+  random order steps 2.4x faster sorted; docs/performance.md).  Slot k then holds grain ``ident[k]``; the
+  accessors (``positions``, ``velocities``, ``spins``, ``forces``, ``grain_field``, ``neighbour_pairs``,
+  ``pair_history``, the grain numbers of ``diagnostics``) speak grain ids, so no caller sees the slots; the
+  fields themselves (``x``, ``v``, ...) are in slot order.  Pair histories follow their pairs under the old
+  numbers (negated where the pair's owner changed).  After a sort only new grains may be inserted (the fill
+  appends), and ``set_state`` puts every grain back into its own slot.
 - Overflow of the Verlet list's pair pool raises a flag that ``diagnostics()`` reports (the guards stop
   the run); nothing is dropped silently.  The tangential spring and rolling angle of a contact live in its
   pair slot (one copy per pair, kept by the owner; a list rebuild moves it to the pair's new slot).  ``diagnostics()`` also reports the list
