@@ -70,9 +70,10 @@ P_COUNT = P_GSTAR + NP
 GG, GW, GB = range(3)
 TINY = 1e-30    # floor of a squared distance in pass 2 (coincident centres carry zero force; f32-safe)
 
-# CPU, more than one thread: below this many active grains a step runs its loops serially (each parallel loop
-# costs a thread-pool round trip of about 50-120 us here, more than the work it shares; docs/performance.md)
-SERIAL_BELOW = 2500
+# CPU, more than one thread: below this many active grains a step runs its loops serially, many steps to a launch
+# (_steps_serial).  With the team step loop two threads beat one from about 1,000 grains here (a settled packing,
+# interleaved: 1.2-1.6x at 1,000, 1.8-1.9x at 2,000, 0.7-1.05x at 500; docs/performance.md, sixth round)
+SERIAL_BELOW = 1000
 # CPU, several threads: many steps run inside one parallel loop of one block per thread (_steps_team), the passes
 # separated by spin barriers instead of thread-pool round trips.  Taichi 1.7's CPU backend splits a range-for
 # into one contiguous block of max(ceil(len / threads), CPU_BLOCK) iterations per thread, so a loop of
