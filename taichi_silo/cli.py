@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also stream live to a running rerun viewer (start one with `rerun`); URL as "
                         "rerun's own --connect takes it, default rerun+http://127.0.0.1:9876/proxy")
     s.add_argument("--quiet", action="store_true", help="no progress display")
-    s.add_argument("--threads", type=_positive_int, default=None, help="CPU threads (default: all cores)")
+    s.add_argument("--threads", type=_positive_int, default=None, help="CPU threads (default: the cores other running processes leave free; "
+                        "a core busy with other work slows every thread of the step loop)")
     _add_set(s)
     from .quality import DEFAULT as _QDEFAULT, NAMES as _QNAMES, help_text as _qhelp
     s.add_argument("--quality", choices=_QNAMES, default=_QDEFAULT,

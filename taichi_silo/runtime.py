@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 
 import taichi as ti
@@ -40,6 +41,43 @@ def gpu_available() -> bool:
         return False
 
 
+def others_running(samples: int = 9, gap: float = 0.005) -> int | None:
+    """Tasks of other processes running now: the median over ``samples`` readings, ``gap`` seconds apart, of
+    the kernel's count of runnable tasks (/proc/loadavg, fourth field), less this one; None where there is no
+    /proc/loadavg.  (The load average itself lags by minutes: a run started right after another, or after a pip
+    install, would see their load.)"""
+    counts = []
+    try:
+        for k in range(samples):
+            with open("/proc/loadavg") as f:
+                counts.append(int(f.read().split()[3].split("/")[0]))
+            if k + 1 < samples:
+                time.sleep(gap)
+    except (OSError, ValueError, IndexError):
+        return None
+    return max(0, sorted(counts)[len(counts) // 2] - 1)
+
+
+def default_threads(note: bool = True) -> int:
+    """CPU threads when none are asked for: the cores that other running processes leave free.
+
+    The engine's step loop (engine.py ``_steps_team``) has its threads wait for each other twice a step; a core
+    that another process holds makes every wait last a time slice: the README's scene ran 179 s on two threads
+    with one core busy, 85 s on one thread, 70 s on two threads alone (docs/performance.md, sixth round).  So
+    with k other tasks running on C cores this takes C - k threads (at least 1) and says so on stderr;
+    ``--threads`` or TAICHI_SILO_THREADS overrides it."""
+    cores = os.cpu_count() or 1
+    others = others_running() if cores > 1 else 0
+    if others is None:
+        return cores
+    threads = max(1, cores - others)
+    if threads < cores and note:
+        print(f"taichi_silo: {others} other task{'s' if others > 1 else ''} running on {cores} cores: {threads} "
+              f"CPU thread{'s' if threads > 1 else ''}, since the step loop's threads wait for each other and a "
+              f"busy core slows them all; --threads N overrides", file=sys.stderr)
+    return threads
+
+
 def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: bool = True,
          cpu_threads: int | None = None) -> RuntimeInfo:
     """Initialise Taichi.  ``arch`` is ``cpu`` or ``gpu``, ``precision`` is ``f32`` or ``f64``."""
@@ -53,8 +91,9 @@ def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: 
     # on the thread count; measured cost within the noise (docs/performance.md, fourth round)
     kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, fast_math=False,
                   log_level=ti.WARN if quiet else ti.INFO, offline_cache=True)
-    threads = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0")) or (os.cpu_count() or 1)
+    explicit = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0"))
     want_gpu = arch == "gpu" and gpu_available()
+    threads = explicit or (default_threads() if not want_gpu else (os.cpu_count() or 1))
     ti_arch = ti.gpu if want_gpu else ti.cpu
     if not want_gpu:
         kwargs["cpu_max_num_threads"] = threads
