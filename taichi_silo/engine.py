@@ -85,6 +85,7 @@ SPIN_MAX = 1 << 30      # a barrier that waits longer than this many polls (tens
 # in space are close in memory (a 50k packing in random order steps 2x slower than in cell order here;
 # docs/performance.md).  Below SORT_FROM everything fits in the caches and slots keep their ids.
 SORT_FROM = 4096
+PARALLEL_BUILD = None       # None: list rebuild's binning and scans in parallel loops off the CPU only
 SORT_EVERY = 1000
 
 # diagnostics slots
@@ -162,14 +163,17 @@ class Engine:
         self.diag = ti.field(ti.f64, D_COUNT)
         self.sums = ti.field(ti.f64, 4)
         self.pos64 = ti.field(ti.f64, 3)           # tube radius, base z, tube top: compared with x in f64
-        self.grid = Grid(n, model.dims, model.cell, model.origin)
+        cfg = ti.lang.impl.current_cfg()
+        on_cpu = cfg.arch in (ti.x64, ti.arm64)
+        self.on_cpu = on_cpu
+        # binning and scans in parallel loops off the CPU (a serial loop on a GPU is one thread); PARALLEL_BUILD
+        # overrides (tests run the GPU variant on the CPU)
+        parallel = (not on_cpu) if PARALLEL_BUILD is None else bool(PARALLEL_BUILD)
+        self.grid = Grid(n, model.dims, model.cell, model.origin, parallel=parallel)
         self.nl = PairList(n, npairs, model.skin, self.grid)
         self.nz = model.dims[2]
         self._list_n = -1            # active count of the last step (a new count forces a list rebuild)
         self._need = True            # host side: rebuild the list before the next step
-        cfg = ti.lang.impl.current_cfg()
-        on_cpu = cfg.arch in (ti.x64, ti.arm64)
-        self.on_cpu = on_cpu
         # CPU: below this many active grains the loops run serially on the calling thread (module docstring)
         self.serial_below = (0 if not on_cpu else
                              (1 << 30) if cfg.cpu_max_num_threads <= 1 else SERIAL_BELOW)
@@ -179,7 +183,9 @@ class Engine:
         self.ident = ti.field(ti.i32, n)
         self.perm = ti.field(ti.i32, n)
         self.sort_count = ti.field(ti.i32, 2 * self.grid.cell_count_total + 1)   # bins of _sort, + 1
-        self.sort_from = SORT_FROM
+        # the sort's counting sort is serial: one thread on a GPU, every SORT_EVERY steps; off there until a
+        # parallel one is built and measured (no GPU was lent to measure either)
+        self.sort_from = SORT_FROM if on_cpu else 1 << 30
         self.sort_every = SORT_EVERY
         self._sorted_n = 0          # slots below this may hold other grains than their own (0: identity)
         self._sorted_at = 0         # steps_done at the last sort

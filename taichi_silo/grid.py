@@ -2,9 +2,11 @@
 
 Contract
 - ``Grid(capacity, dims, cell, origin)`` allocates the cell arrays once; ``build(x, n)`` (a ``ti.func`` to be
-  called at the top level of a kernel) bins the first n grains: atomic count per cell, serial exclusive scan
-  (PRACTICE.md: no prefix-sum executor on the CPU backend; a serial scan of 1e5 cells costs well under a
-  millisecond), and a serial scatter so that ids within a cell are ascending (deterministic force order).
+  called at the top level of a kernel) bins the first n grains: count per cell, exclusive scan (PRACTICE.md: no
+  prefix-sum executor on the CPU backend; a serial scan of 1e5 cells costs well under a millisecond), and a
+  scatter so that ids within a cell are ascending (deterministic force order).  On the CPU the loops are serial;
+  with ``parallel`` (the engine's choice off the CPU, where a serial loop is one GPU thread) they are parallel:
+  atomic counts, ``BlockScan``, an atomic scatter, then each cell's ids sorted, the same lists.
 - Cells are at least one largest grain diameter on each side, so every contact of a grain is found in the
   3 x 3 x 3 cells around it.  Cells are laid out x fastest, so the three cells of one (y, z) row are
   contiguous in ``sorted_id``: ``row_range(c, dy, dz)`` gives that slice.
@@ -15,15 +17,56 @@ Contract
 import numpy as np
 import taichi as ti
 
+SCAN_BLOCK = 1024   # entries a thread sums in BlockScan
+
+
+@ti.data_oriented
+class BlockScan:
+    """Exclusive prefix sum that runs in parallel on any backend (Taichi 1.7's prefix-sum executor is not on the
+    CPU): each block of SCAN_BLOCK entries is summed by one thread, the block totals are scanned serially (a
+    thousandth of the entries), and each entry adds its block's offset.  Integer sums: the same result as a
+    serial scan, whatever the threads."""
+
+    def __init__(self, length: int):
+        self.sums = ti.field(ti.i32, length // SCAN_BLOCK + 2)
+
+    @ti.func
+    def exclusive(self, cnt: ti.template(), start: ti.template(), n, out: ti.template(), out_i):
+        """start[k] := sum of cnt[0 .. k) for k < n; out[out_i] := the sum of all n."""
+        nb = (n + SCAN_BLOCK - 1) // SCAN_BLOCK
+        for b in range(nb):
+            acc = 0
+            for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
+                start[k] = acc
+                acc += cnt[k]
+            self.sums[b] = acc
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            acc = 0
+            for b in range(nb):
+                t = self.sums[b]
+                self.sums[b] = acc
+                acc += t
+            self.sums[nb] = acc
+        for k in range(n):
+            start[k] += self.sums[k // SCAN_BLOCK]
+        for _ in range(1):
+            out[out_i] = self.sums[nb]
+
 
 @ti.data_oriented
 class Grid:
-    def __init__(self, capacity: int, dims: tuple, cell: tuple, origin: tuple, geometry_only: bool = False):
+    def __init__(self, capacity: int, dims: tuple, cell: tuple, origin: tuple, geometry_only: bool = False,
+                 parallel: bool = False):
         """``geometry_only``: only the cell geometry (``cell_coords``, ``cell_index``, ``layers_below``), no
-        binning arrays."""
+        binning arrays.  ``parallel``: bin with parallel loops (atomic counts, ``BlockScan``, an atomic scatter,
+        then each cell's ids sorted): for a GPU, where a serial loop is one thread; on the CPU the serial loops
+        are faster (module docstring)."""
         self.dims = tuple(int(d) for d in dims)
         self.cell_count_total = self.dims[0] * self.dims[1] * self.dims[2]
+        self.parallel = bool(parallel)
         if not geometry_only:
+            self.scan = BlockScan(max(capacity, self.cell_count_total + 1))
             self.count = ti.field(ti.i32, self.cell_count_total)
             self.start = ti.field(ti.i32, self.cell_count_total + 1)
             self.fill = ti.field(ti.i32, self.cell_count_total)
@@ -76,6 +119,38 @@ class Grid:
         10-40 us on 2 cores), more than serially counting tens of thousands of grains.
         """
         cells = self.shape[0] * self.shape[1] * nz
+        if ti.static(self.parallel):
+            self._build_parallel(x, n, nz, cells)
+        else:
+            self._build_serial(x, n, nz, cells)
+
+    @ti.func
+    def _build_parallel(self, x, n, nz, cells):
+        for c in range(cells):
+            self.count[c] = 0
+            self.fill[c] = 0
+        for i in range(n):
+            c = self.cell_index(self.cell_coords_clamped(x[i], nz))
+            self.cell_of[i] = c
+            ti.atomic_add(self.count[c], 1)
+        self.scan.exclusive(self.count, self.start, cells, self.start, cells)
+        for i in range(n):
+            c = self.cell_of[i]
+            self.sorted_id[self.start[c] + ti.atomic_add(self.fill[c], 1)] = i
+        for c in range(cells):      # ascending ids within a cell, as the serial scatter leaves them
+            lo = self.start[c]
+            for a in range(1, self.count[c]):
+                v = self.sorted_id[lo + a]
+                b = a - 1
+                while b >= 0:
+                    if self.sorted_id[lo + b] <= v:
+                        break
+                    self.sorted_id[lo + b + 1] = self.sorted_id[lo + b]
+                    b -= 1
+                self.sorted_id[lo + b + 1] = v
+
+    @ti.func
+    def _build_serial(self, x, n, nz, cells):
         ti.loop_config(serialize=True)
         for c in range(cells):
             self.count[c] = 0

@@ -13,8 +13,9 @@ Contract
 - Both parts of a row are in ascending partner id, so a grain sums its contacts in an order that does not
   depend on the skin or on when the list was built: runs are reproducible and skin-independent.
 - ``rebuild`` (a kernel body, called from the engine's rebuild kernel, which the host launches only when a
-  rebuild is due): bin the grains (``Grid.build``, serial), count each grain's owned and received pairs
-  (parallel), an exclusive scan (serial: no prefix-sum executor on the CPU backend), fill the rows
+  rebuild is due): bin the grains (``Grid.build``), count each grain's owned and received pairs
+  (parallel), an exclusive scan (serial on the CPU: no prefix-sum executor there; off the CPU grid.py's
+  ``BlockScan``, in parallel), fill the rows
   (parallel) and carry each pair's history over from the previous list, then scatter the received entries.
   The previous list's partners and histories are parked in arrays that are scratch between steps (the
   received entries' owner ids, the per-pair forces of the step), so the history needs one copy only.
@@ -107,12 +108,15 @@ class PairList:
     def _offsets(self, cnt: ti.template(), start: ti.template(), n, total: ti.template()):
         """start := exclusive prefix sum of cnt over the first n grains (serial: no prefix-sum executor on the
         CPU backend); the sum in state[total]."""
-        self.state[total] = 0
-        ti.loop_config(serialize=True)
-        for i in range(n):
-            s = self.state[total]
-            start[i] = s
-            self.state[total] = s + cnt[i]
+        if ti.static(self.grid.parallel):        # a GPU: the blocked parallel scan (grid.py BlockScan)
+            self.grid.scan.exclusive(cnt, start, n, self.state, total)
+        else:
+            self.state[total] = 0
+            ti.loop_config(serialize=True)
+            for i in range(n):
+                s = self.state[total]
+                start[i] = s
+                self.state[total] = s + cnt[i]
 
     @ti.func
     def find_old(self, i, j):

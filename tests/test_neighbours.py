@@ -166,3 +166,45 @@ def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
     sa, sb = a.pair_history(n), b.pair_history(n)
     assert sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)
+
+
+def test_parallel_binning_and_scans_give_the_same_pour(ti_f64, monkeypatch):
+    """Off the CPU the rebuild bins the grains and scans the counts in parallel loops (grid.py BlockScan, an
+    atomic scatter, then each cell's ids sorted), since a serial loop there is one GPU thread.  Run here on the
+    CPU (engine.PARALLEL_BUILD): the same cell lists, the same pair lists, so bitwise the same pour."""
+    import taichi_silo.engine as E
+    monkeypatch.setattr(E, "PARALLEL_BUILD", True)
+    _, a, steps = pour(0.1, 2000)
+    monkeypatch.setattr(E, "PARALLEL_BUILD", False)
+    _, b, _ = pour(0.1, 2000)
+    assert a.grid.parallel and not b.grid.parallel
+    n = 300
+    a.step(n, 1e-5, steps)
+    b.step(n, 1e-5, steps)
+    assert a.neighbour_stats()["neighbour_rebuilds"] > 3 and a.diagnostics(n)["max_overlap_ratio"] > 0.001
+    sa, ia = a.grid.neighbours_numpy()
+    sb, ib = b.grid.neighbours_numpy()
+    assert np.array_equal(sa, sb) and np.array_equal(ia[:n], ib[:n])
+    assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
+
+
+def test_block_scan_is_the_exclusive_prefix_sum(ti_f64):
+    """BlockScan over several blocks (and a partial last one) against numpy's cumulative sum."""
+    import taichi as ti
+    from taichi_silo.grid import SCAN_BLOCK, BlockScan
+    n = 3 * SCAN_BLOCK + 17
+    rng = np.random.default_rng(4)
+    cnt = rng.integers(0, 9, n).astype(np.int32)
+    fc, fs, out = ti.field(ti.i32, n), ti.field(ti.i32, n), ti.field(ti.i32, 3)
+    fc.from_numpy(cnt)
+    scan = BlockScan(n)
+
+    @ti.kernel
+    def run(m: ti.i32):
+        scan.exclusive(fc, fs, m, out, 1)
+
+    run(n)
+    assert np.array_equal(fs.to_numpy(), np.concatenate([[0], np.cumsum(cnt)[:-1]]))
+    assert out[1] == cnt.sum()
+    run(5)                                   # fewer entries than a block
+    assert np.array_equal(fs.to_numpy()[:5], np.concatenate([[0], np.cumsum(cnt[:5])[:-1]])) and out[1] == cnt[:5].sum()
