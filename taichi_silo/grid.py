@@ -20,6 +20,20 @@ import taichi as ti
 SCAN_BLOCK = 1024   # entries a thread sums in BlockScan
 
 
+@ti.func
+def insertion_sort(arr: ti.template(), lo, cnt):
+    """Sort arr[lo .. lo + cnt) ascending in place (a few entries: a cell's ids, a grain's partners)."""
+    for a in range(1, cnt):
+        v = arr[lo + a]
+        b = a - 1
+        while b >= 0:
+            if arr[lo + b] <= v:
+                break
+            arr[lo + b + 1] = arr[lo + b]
+            b -= 1
+        arr[lo + b + 1] = v
+
+
 @ti.data_oriented
 class BlockScan:
     """Exclusive prefix sum that runs in parallel on any backend (Taichi 1.7's prefix-sum executor is not on the
@@ -138,16 +152,7 @@ class Grid:
             c = self.cell_of[i]
             self.sorted_id[self.start[c] + ti.atomic_add(self.fill[c], 1)] = i
         for c in range(cells):      # ascending ids within a cell, as the serial scatter leaves them
-            lo = self.start[c]
-            for a in range(1, self.count[c]):
-                v = self.sorted_id[lo + a]
-                b = a - 1
-                while b >= 0:
-                    if self.sorted_id[lo + b] <= v:
-                        break
-                    self.sorted_id[lo + b + 1] = self.sorted_id[lo + b]
-                    b -= 1
-                self.sorted_id[lo + b + 1] = v
+            insertion_sort(self.sorted_id, self.start[c], self.count[c])
 
     @ti.func
     def _build_serial(self, x, n, nz, cells):

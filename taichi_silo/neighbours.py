@@ -27,6 +27,8 @@ Contract
 
 import taichi as ti
 
+from .grid import insertion_sort
+
 S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_RCV, S_COUNT = range(7)
 
 
@@ -90,19 +92,6 @@ class PairList:
                         else:
                             no += 1
         return no
-
-    @ti.func
-    def _sort(self, arr: ti.template(), lo, cnt):
-        """Insertion sort of arr[lo .. lo + cnt) (a few entries)."""
-        for a in range(1, cnt):
-            v = arr[lo + a]
-            b = a - 1
-            while b >= 0:
-                if arr[lo + b] <= v:
-                    break
-                arr[lo + b + 1] = arr[lo + b]
-                b -= 1
-            arr[lo + b + 1] = v
 
     @ti.func
     def _offsets(self, cnt: ti.template(), start: ti.template(), n, total: ti.template()):
@@ -174,7 +163,7 @@ class PairList:
             no = self._scan_owned(i, x, radius, nz, True)
             self.own_cnt[i] = no          # less than counted only when the list overflowed (flagged)
             lo = self.own_start[i]
-            self._sort(self.pj, lo, no)
+            insertion_sort(self.pj, lo, no)
             for k in range(no):
                 q = lo + k
                 j = self.pj[q]
