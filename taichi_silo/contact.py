@@ -35,17 +35,17 @@ def _tangential(n, v_c, v_n, f_n, s, k_t, eta_t, mu, dt):
     # the ratio of squared lengths instead of two norms)
     s_p = s - s.dot(n) * n
     sp2 = s_p.dot(s_p)
-    if sp2 > 0.0:
-        s_p *= ti.sqrt(s.dot(s) / sp2)
+    # selects, not branches (the same values): the lane loop of pass 1 (engine.py) needs straight-line code
+    s_p = ti.select(sp2 > 0.0, s_p * ti.sqrt(s.dot(s) / sp2), s_p)
     s_new = s_p + v_t * dt
     f_t = -k_t * s_new - eta_t * v_t
-    # Coulomb limit, compared in squares: a sticking contact (most of a dense packing) takes no square root
+    # Coulomb limit, compared in squares
     ft2 = f_t.dot(f_t)
     f_max = mu * ti.abs(f_n)
-    if ft2 > f_max * f_max:
-        f_t *= f_max / ti.sqrt(ft2)
-        s_new = (f_t + eta_t * v_t) * (-1.0 / k_t)
-    return f_t, s_new
+    slip = ft2 > f_max * f_max
+    f_c = f_t * (f_max / ti.sqrt(ft2))
+    s_c = (f_c + eta_t * v_t) * (-1.0 / k_t)
+    return ti.select(slip, f_c, f_t), ti.select(slip, s_c, s_new)
 
 
 @ti.func

@@ -87,6 +87,9 @@ SPIN_MAX = 1 << 30      # a barrier that waits longer than this many polls (tens
 SORT_FROM = 4096
 PARALLEL_BUILD = None       # None: list rebuild's binning and scans in parallel loops off the CPU only
 SORT_EVERY = 1000
+LANE_CAP = 1024             # contacts listed per block of grains (thread scratch of _pairs_lanes)
+LANE_WEIGHT = 3             # a contact's cost in the lane loop, in listed pairs (_cut_pass1)
+LANES = 4                   # contacts per chunk of the CPU lane loop of pass 1 (_pairs_lanes); 0: the scalar loop
 
 # diagnostics slots
 (D_EK, D_EP, D_NONFINITE, D_OUTSIDE, D_OVERLAP, D_OVERLAP_I, D_VMAX, D_ZTOP, D_NONFINITE_I, D_OUTSIDE_I,
@@ -121,6 +124,9 @@ class Engine:
         self.drag = fx.air_drag > 0
         self.tilted = tuple(model.gravity_dir) != (0.0, 0.0, -1.0)
         self.sensors = bool(sensors)
+        # pass 1 in lanes (_pair_lanes): on the CPU, for the linear law without rolling resistance
+        self.lanes = LANES > 0 and ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) and not self.rolling
+        self.nlanes, self.lane_cap, self.lane_weight = max(LANES, 1), LANE_CAP, LANE_WEIGHT   # frozen per engine
         n = model.capacity
         self.capacity = n
         npairs = model.pair_capacity
@@ -178,6 +184,16 @@ class Engine:
         self.serial_below = (0 if not on_cpu else
                              (1 << 30) if cfg.cpu_max_num_threads <= 1 else SERIAL_BELOW)
         self.threads = int(cfg.cpu_max_num_threads) if on_cpu else 1
+        if self.lanes:      # per CPU thread: each lane's results of a chunk (_pair_lanes)
+            # thread t's rows are 2t + 1 (buf) and t + 1 (q, i): rows between and around them are padding, so that
+            # no cache line is written by two threads or shared with another field (the barrier counter)
+            self.lane_buf = ti.field(float, (2 * self.threads + 1) * 11 * self.nlanes)
+            self.lane_q = ti.field(ti.i32, (self.threads + 2, self.lane_cap + 16))
+            self.lane_i = ti.field(ti.i32, (self.threads + 2, self.lane_cap + 16))
+            self.ncon = ti.field(ti.i32, n)              # contacts each grain owned in its last pass 1
+            if self.rotation:   # per pair: -r_j / |d| of the partner's torque, so that pass 2 takes no root
+                self.rfac = ti.field(float, npairs)
+            self.cut = ti.field(ti.i32, self.threads + 1)   # pass 1 ranges of the team loop (_cut_pass1)
         self.team = ti.field(ti.i32, 4)     # barrier count, steps done, barrier timeout (_steps_team)
         # spatial sort (SORT_FROM): slot k holds grain ident[k]; perm[k] = the slot it came from at the last sort
         self.ident = ti.field(ti.i32, n)
@@ -533,11 +549,18 @@ class Engine:
         out) + 1 (a rebuild is due)."""
         for c in range(4):
             self.team[c] = 0
+        if ti.static(self.lanes):
+            self._cut_pass1(n)
         for k in range(self.threads * CPU_BLOCK):
             if k % CPU_BLOCK == 0:
                 t = k // CPU_BLOCK
                 lo = t * n // self.threads
                 hi = (t + 1) * n // self.threads
+                lo1 = lo
+                hi1 = hi
+                if ti.static(self.lanes):
+                    lo1 = self.cut[t]
+                    hi1 = self.cut[t + 1]
                 kna = self.par[P_KNA]
                 knb = self.par[P_KNB]
                 big_r = self.pos64[0]
@@ -547,8 +570,13 @@ class Engine:
                 done = 0
                 go = 1
                 while go == 1 and done < count:
-                    for i in range(lo, hi):
-                        self._pair_one(i, dt, kna, knb)
+                    if ti.static(self.lanes):
+                        # one copy per thread with its scratch row a constant: with a run-time row LLVM's SLP
+                        # vectorizer does not see the scratch stores as consecutive (measured: scalar code)
+                        self._pairs_lanes(lo1, hi1, dt, kna, knb, t)
+                    else:
+                        for i in range(lo, hi):
+                            self._pair_one(i, dt, kna, knb)
                     target += self.threads
                     self._barrier(target)
                     for i in range(lo, hi):
@@ -561,6 +589,30 @@ class Engine:
                 if t == 0:
                     self.team[1] = done
         return self.team[1] * 4 + self.team[2] * 2 + self.nl.state[S_NEED]
+
+    @ti.func
+    def _cut_pass1(self, n):
+        """Split pass 1 into one contiguous range of grains per thread of about equal work (serial, once a
+        launch): in the lane loop a grain's cost follows its contacts more than its listed pairs (the bottom of
+        a settled column, with more contacts a grain, took 60 % of the time in the first half of the ids).  The
+        weights are last step's counts (``ncon``); the split changes which thread does a grain, never its
+        arithmetic: the same bits."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            total = ti.i64(0)
+            for i in range(n):
+                total += 1 + self.nl.own_cnt[i] + self.lane_weight * self.ncon[i]
+            acc = ti.i64(0)
+            t = 1
+            self.cut[0] = 0
+            for i in range(n):
+                acc += 1 + self.nl.own_cnt[i] + self.lane_weight * self.ncon[i]
+                while t < self.threads and acc * self.threads >= t * total:
+                    self.cut[t] = i + 1
+                    t += 1
+            while t <= self.threads:
+                self.cut[t] = n
+                t += 1
 
     @ti.func
     def _barrier(self, target):
@@ -657,9 +709,14 @@ class Engine:
         (with their torques) as the first part of its own force."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
-        ti.loop_config(serialize=serial)
-        for i in range(n):
-            self._pair_one(i, dt, kna, knb)
+        if ti.static(self.lanes and serial):     # one thread: lane scratch 0
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                self._pairs_lanes(0, n, dt, kna, knb, 0)
+        else:
+            ti.loop_config(serialize=serial)
+            for i in range(n):
+                self._pair_one(i, dt, kna, knb)
 
     @ti.func
     def _pair_one(self, i, dt, kna, knb):
@@ -697,6 +754,8 @@ class Engine:
                 if ti.static(self.grain_friction):
                     self.spring[q] = s_new
                 self.fpair[q] = force
+                if ti.static(self.lanes and self.rotation):     # pass 2's factor (see _lanes_law)
+                    self.rfac[q] = -rj / ti.sqrt(ti.max(dist2, TINY))
                 fi += force
                 if ti.static(self.rotation):
                     ti_ += (-ri * nrm).cross(force)
@@ -710,6 +769,8 @@ class Engine:
                     ti_ += m_r
             else:       # not touching: the contact (if there was one) has ended and forgets its history
                 self.fpair[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)   # pass 2 adds it unread
+                if ti.static(self.lanes and self.rotation):
+                    self.rfac[q] = 0.0
                 if ti.static(self.grain_friction):
                     self.spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
                 if ti.static(self.rolling):
@@ -719,6 +780,167 @@ class Engine:
         self.overlap[i] = ovl
         if ti.static(self.rotation):
             self.tq[i] = ti_
+
+    @ti.func
+    def _pairs_lanes(self, g0, g1, dt, kna, knb, t):
+        """Pass 1 for grains g0..g1-1 on CPU thread t, the contact law ``nlanes`` contacts at a time.  Blocks of
+        grains: (1) each grain's owned pairs are tested for contact in order and the touching ones listed
+        (``lane_q``/``lane_i``, thread t's scratch; a pair not touching gets zero force and loses its history);
+        (2) the listed contacts, ``nlanes`` at a time: the loads of all lanes, each lane's law in straight-line code
+        (selects for branches) with its results stored to consecutive scratch slots (``lane_buf``: LLVM's SLP
+        vectorizer packs such stores and the expression trees behind them into SIMD registers), then each
+        contact's force and history to its pair slot and its force, torque and overlap ratio to its owner's sums,
+        in list order.  The same arithmetic per pair and the same order of the sums as ``_pair_one``: the same
+        bits."""
+        zero = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        zeta = self.par[P_ZETA + GG]
+        kt_r = self.par[P_KT]
+        et_r = self.par[P_ETAT]
+        mu = self.par[P_MU + GG]
+        cap_v = self.par[P_CAP]
+        e_star = self.par[P_ESTAR + GG]
+        g_star = self.par[P_GSTAR + GG]
+        w = ti.static(self.nlanes)
+        # thread t's scratch: 11 rows of w slots; t bounded so that LLVM sees b + k as consecutive slots
+        b = (ti.min(ti.max(t, 0), 1023) * 2 + 1) * (11 * w)
+        g = g0
+        while g < g1:
+            m = 0
+            # whole rows into the block while they fit; a row longer than half the scratch (no packing of
+            # sane grains has one) takes the scalar path, the same bits
+            while g < g1 and m + self.nl.own_cnt[ti.max(ti.min(g, g1 - 1), 0)] <= self.lane_cap:
+                i = g
+                lo = self.nl.own_start[i]
+                hi = lo + self.nl.own_cnt[i]
+                if hi - lo > self.lane_cap // 2:
+                    self._pair_one(i, dt, kna, knb)
+                else:
+                    xi = self.x[i]
+                    ri = self.radius[i]
+                    self.x_old[i] = xi
+                    self.f[i] = zero
+                    self.overlap[i] = 0.0
+                    if ti.static(self.rotation):
+                        self.tq[i] = zero
+                    m0 = m
+                    for q in range(lo, hi):
+                        j = self.nl.pj[q]
+                        d = ti.cast(xi - self.x[j], float)
+                        dist2 = d.dot(d)
+                        rs = ri + self.radius[j]
+                        touch = (dist2 < rs * rs) & (dist2 > 0.0)
+                        self.lane_q[t + 1, m] = q
+                        self.lane_i[t + 1, m] = i
+                        m += ti.select(touch, 1, 0)
+                        self.fpair[q] = zero
+                        if ti.static(self.rotation):
+                            self.rfac[q] = 0.0
+                        if ti.static(self.grain_friction):
+                            self.spring[q] = ti.select(touch, self.spring[q], zero)
+                    self.ncon[i] = m - m0
+                g += 1
+            if m == 0 and g < g1 and self.nl.own_cnt[g] > self.lane_cap:
+                self._pair_one(g, dt, kna, knb)   # a row longer than the whole scratch
+                g += 1
+            base = 0
+            while base < m:
+                self._lanes_law(base, m, dt, kna, knb, t, zeta, kt_r, et_r, mu, cap_v, e_star, g_star)
+                for l in ti.static(range(self.nlanes)):
+                    if base + l < m:
+                        q = self.lane_q[t + 1, base + l]
+                        i = self.lane_i[t + 1, base + l]
+                        force = ti.Vector([self.lane_buf[b + (c) * w + l] for c in ti.static(range(3))])
+                        self.fpair[q] = force
+                        if ti.static(self.grain_friction):
+                            self.spring[q] = ti.Vector([self.lane_buf[b + (3 + c) * w + l]
+                                                        for c in ti.static(range(3))])
+                        # plain load and store, not +=: a += on a field is an atomic add in a parallel loop
+                        # (a compare-and-swap loop for f64: it halved the team loop's speed); grain i is this
+                        # thread's alone
+                        self.f[i] = self.f[i] + force
+                        if ti.static(self.rotation):
+                            self.tq[i] = self.tq[i] + ti.Vector([self.lane_buf[b + (6 + c) * w + l]
+                                                                 for c in ti.static(range(3))])
+                        self.overlap[i] = ti.max(self.overlap[i], self.lane_buf[b + (9) * w + l])
+                        if ti.static(self.rotation):
+                            self.rfac[q] = self.lane_buf[b + 10 * w + l]
+                base += self.nlanes
+
+    @ti.func
+    def _lanes_law(self, base, m, dt, kna, knb, t, zeta, kt_r, et_r, mu, cap_v, e_star, g_star):
+        """The law of contacts base..base+nlanes-1 of thread t's list (lanes past m repeat contact m-1), results
+        to ``lane_buf[2 t + 1]``: loads first, then straight-line arithmetic per lane, then consecutive stores."""
+        w = ti.static(self.nlanes)
+        # thread t's scratch: 11 rows of w slots; t bounded so that LLVM sees b + k as consecutive slots
+        b = (ti.min(ti.max(t, 0), 1023) * 2 + 1) * (11 * w)
+        zero = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        dd = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
+        vv = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
+        ww = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
+        ss = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
+        rr = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(4))], dt=float)   # r_i, r_j, m_i, m_j
+        for l in ti.static(range(self.nlanes)):
+            e = ti.min(base + l, m - 1)
+            q = self.lane_q[t + 1, e]
+            i = self.lane_i[t + 1, e]
+            j = self.nl.pj[q]
+            d = ti.cast(self.x[i] - self.x[j], float)
+            v_c = self.v[i] - self.v[j]
+            wi = zero
+            wj = zero
+            if ti.static(self.rotation):
+                wi = self.w[i]
+                wj = self.w[j]
+            s_old = zero
+            if ti.static(self.grain_friction):
+                s_old = self.spring[q]
+            ri = self.radius[i]
+            rj = self.radius[j]
+            for c in ti.static(range(3)):
+                dd[c, l] = d[c]
+                vv[c, l] = v_c[c]
+                ss[c, l] = s_old[c]
+            rr[0, l] = ri
+            rr[1, l] = rj
+            rr[2, l] = self.mass[i]
+            rr[3, l] = self.mass[j]
+            if ti.static(self.rotation):
+                wsum = ri * wi + rj * wj
+                for c in ti.static(range(3)):
+                    ww[c, l] = wsum[c]
+        for l in ti.static(range(self.nlanes)):
+            d = ti.Vector([dd[0, l], dd[1, l], dd[2, l]], dt=float)
+            ri = rr[0, l]
+            rj = rr[1, l]
+            mi = rr[2, l]
+            mj = rr[3, l]
+            dist = ti.sqrt(d.dot(d))
+            nrm = d * (1.0 / dist)
+            rs = ri + rj
+            delta = rs - dist
+            m_eff = mi * mj / (mi + mj)
+            k_n = kna * rs + knb
+            v_c = ti.Vector([vv[0, l], vv[1, l], vv[2, l]], dt=float)
+            if ti.static(self.rotation):
+                v_c -= ti.Vector([ww[0, l], ww[1, l], ww[2, l]], dt=float).cross(nrm)
+            s_old = ti.Vector([ss[0, l], ss[1, l], ss[2, l]], dt=float)
+            force = zero
+            s_new = zero
+            f_n = 0.0
+            if ti.static(self.hertz):
+                force, s_new, f_n = hertz_force(nrm, delta, v_c, m_eff, ri * rj / rs, e_star, g_star, zeta, mu,
+                                                s_old, dt, cap_v, self.grain_friction, self.cap)
+            else:
+                force, s_new, f_n = linear_force(nrm, delta, v_c, m_eff, k_n, zeta, kt_r, et_r, mu, s_old, dt,
+                                                 cap_v, self.grain_friction, self.cap)
+            tq = (-ri * nrm).cross(force)
+            for c in ti.static(range(3)):
+                self.lane_buf[b + (c) * w + l] = force[c]
+                self.lane_buf[b + (3 + c) * w + l] = s_new[c]
+                self.lane_buf[b + (6 + c) * w + l] = tq[c]
+            self.lane_buf[b + (9) * w + l] = delta / ti.min(ri, rj)
+            if ti.static(self.rotation):    # what pass 2 computed from x_old, the same bits (d is exact)
+                self.lane_buf[b + 10 * w + l] = -rj / ti.sqrt(ti.max(d.dot(d), TINY))
 
     @ti.func
     def _gather_integrate(self, n, dt, serial: ti.template()):
@@ -750,7 +972,10 @@ class Engine:
             fi += force
             if ti.static(self.rotation):
                 d = ti.cast(xi - self.x_old[self.nl.rcv_j[c]], float)
-                ti_ += d.cross(force) * (-ri / ti.sqrt(ti.max(d.dot(d), TINY)))
+                if ti.static(self.lanes):       # the factor pass 1 stored (the lane loop; zero off contact)
+                    ti_ += d.cross(force) * self.rfac[p]
+                else:
+                    ti_ += d.cross(force) * (-ri / ti.sqrt(ti.max(d.dot(d), TINY)))
             if ti.static(self.rolling):
                 ti_ -= self.mpair[p]
         # side wall: inner surface of the cylinder of radius R
