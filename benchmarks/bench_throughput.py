@@ -183,6 +183,10 @@ def worker_ours(a) -> dict:
         return out
     warm = max(2, a.steps // 10)
     eng.step(n, dt, warm)
+    # one list rebuild more before the clock starts: the first rebuild sorted the grains (a new active count),
+    # so the plain rebuild's kernel would otherwise compile inside the measured block on a cold kernel cache
+    eng.rebuild_neighbours()
+    eng.step(n, dt, 1)
     ti.sync()
     nb0 = eng.neighbour_stats()["neighbour_rebuilds"] if hasattr(eng, "neighbour_stats") else 0
     t2, c2 = time.perf_counter(), time.process_time()

@@ -36,6 +36,14 @@ Contract
   fields themselves (``x``, ``v``, ...) are in slot order.  Pair histories follow their pairs under the old
   numbers (negated where the pair's owner changed).  After a sort only new grains may be inserted (the fill
   appends), and ``set_state`` puts every grain back into its own slot.
+- CPU lane loop (``_pairs_lanes``, every law and effect but rolling resistance): pass 1 lists each block's
+  touching pairs, then evaluates the law ``LANES`` (4) contacts at a time in straight-line code whose results go
+  to consecutive per-thread scratch slots, which LLVM's SLP vectorizer packs into SIMD registers; the same
+  arithmetic and sum order as the scalar loop (``_pair_one``, used on a GPU and with rolling resistance), so the
+  same bits.  It also stores each pair's torque factor for pass 2 (``rfac``: no root there).  Two Taichi facts it
+  depends on: ``+=`` on a field is an atomic add in a parallel loop (a compare-and-swap loop for f64), so sums
+  are written as ``a[i] = a[i] + x``; and a non-static loop reading back the scratch that the unrolled law had just
+  written returned zeros in our first version (cause not isolated), so the read-back is unrolled too.
 - Overflow of the Verlet list's pair pool raises a flag that ``diagnostics()`` reports (the guards stop
   the run); nothing is dropped silently.  The tangential spring and rolling angle of a contact live in its
   pair slot (one copy per pair, kept by the owner; a list rebuild moves it to the pair's new slot).  ``diagnostics()`` also reports the list
