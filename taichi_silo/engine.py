@@ -98,6 +98,8 @@ SORT_EVERY = 1000
 LANE_CAP = 1024             # contacts listed per block of grains (thread scratch of _pairs_lanes)
 LANE_WEIGHT = 3             # a contact's cost in the lane loop, in listed pairs (_cut_pass1)
 LANES = 4                   # contacts per chunk of the CPU lane loop of pass 1 (_pairs_lanes); 0: the scalar loop
+TEAM_LANES = 8              # the same in the team loop (several threads): 1.1-1.16x faster there than 4, 0.95x on one
+                            # thread, and twice the compile time (13.5 s against 6.8 s for the team kernel, cold)
 
 # diagnostics slots
 (D_EK, D_EP, D_NONFINITE, D_OUTSIDE, D_OVERLAP, D_OVERLAP_I, D_VMAX, D_ZTOP, D_NONFINITE_I, D_OUTSIDE_I,
@@ -134,7 +136,9 @@ class Engine:
         self.sensors = bool(sensors)
         # pass 1 in lanes (_pair_lanes): on the CPU, for the linear law without rolling resistance
         self.lanes = LANES > 0 and ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) and not self.rolling
-        self.nlanes, self.lane_cap, self.lane_weight = max(LANES, 1), LANE_CAP, LANE_WEIGHT   # frozen per engine
+        # frozen per engine: lanes of the serial loop and of the team loop, scratch size, the split's weight
+        self.nlanes, self.team_lanes = max(LANES, 1), max(TEAM_LANES if LANES > 0 else 1, 1)
+        self.lane_cap, self.lane_weight = LANE_CAP, LANE_WEIGHT
         n = model.capacity
         self.capacity = n
         npairs = model.pair_capacity
@@ -195,7 +199,7 @@ class Engine:
         if self.lanes:      # per CPU thread: each lane's results of a chunk (_pair_lanes)
             # thread t's rows are 2t + 1 (buf) and t + 1 (q, i): rows between and around them are padding, so that
             # no cache line is written by two threads or shared with another field (the barrier counter)
-            self.lane_buf = ti.field(float, (2 * self.threads + 1) * 11 * self.nlanes)
+            self.lane_buf = ti.field(float, (2 * self.threads + 1) * 11 * max(self.nlanes, self.team_lanes))
             self.lane_q = ti.field(ti.i32, (self.threads + 2, self.lane_cap + 16))
             self.lane_i = ti.field(ti.i32, (self.threads + 2, self.lane_cap + 16))
             self.ncon = ti.field(ti.i32, n)              # contacts each grain owned in its last pass 1
@@ -581,7 +585,7 @@ class Engine:
                     if ti.static(self.lanes):
                         # one copy per thread with its scratch row a constant: with a run-time row LLVM's SLP
                         # vectorizer does not see the scratch stores as consecutive (measured: scalar code)
-                        self._pairs_lanes(lo1, hi1, dt, kna, knb, t)
+                        self._pairs_lanes(lo1, hi1, dt, kna, knb, t, self.team_lanes)
                     else:
                         for i in range(lo, hi):
                             self._pair_one(i, dt, kna, knb)
@@ -720,7 +724,7 @@ class Engine:
         if ti.static(self.lanes and serial):     # one thread: lane scratch 0
             ti.loop_config(serialize=True)
             for _ in range(1):
-                self._pairs_lanes(0, n, dt, kna, knb, 0)
+                self._pairs_lanes(0, n, dt, kna, knb, 0, self.nlanes)
         else:
             ti.loop_config(serialize=serial)
             for i in range(n):
@@ -790,11 +794,11 @@ class Engine:
             self.tq[i] = ti_
 
     @ti.func
-    def _pairs_lanes(self, g0, g1, dt, kna, knb, t):
-        """Pass 1 for grains g0..g1-1 on CPU thread t, the contact law ``nlanes`` contacts at a time.  Blocks of
+    def _pairs_lanes(self, g0, g1, dt, kna, knb, t, w: ti.template()):
+        """Pass 1 for grains g0..g1-1 on CPU thread t, the contact law ``w`` contacts at a time.  Blocks of
         grains: (1) each grain's owned pairs are tested for contact in order and the touching ones listed
         (``lane_q``/``lane_i``, thread t's scratch; a pair not touching gets zero force and loses its history);
-        (2) the listed contacts, ``nlanes`` at a time: the loads of all lanes, each lane's law in straight-line code
+        (2) the listed contacts, ``w`` at a time: the loads of all lanes, each lane's law in straight-line code
         (selects for branches) with its results stored to consecutive scratch slots (``lane_buf``: LLVM's SLP
         vectorizer packs such stores and the expression trees behind them into SIMD registers), then each
         contact's force and history to its pair slot and its force, torque and overlap ratio to its owner's sums,
@@ -808,7 +812,6 @@ class Engine:
         cap_v = self.par[P_CAP]
         e_star = self.par[P_ESTAR + GG]
         g_star = self.par[P_GSTAR + GG]
-        w = ti.static(self.nlanes)
         # thread t's scratch: 11 rows of w slots; t bounded so that LLVM sees b + k as consecutive slots
         b = (ti.min(ti.max(t, 0), 1023) * 2 + 1) * (11 * w)
         g = g0
@@ -852,8 +855,8 @@ class Engine:
                 g += 1
             base = 0
             while base < m:
-                self._lanes_law(base, m, dt, kna, knb, t, zeta, kt_r, et_r, mu, cap_v, e_star, g_star)
-                for l in ti.static(range(self.nlanes)):
+                self._lanes_law(base, m, dt, kna, knb, t, w, zeta, kt_r, et_r, mu, cap_v, e_star, g_star)
+                for l in ti.static(range(w)):
                     if base + l < m:
                         q = self.lane_q[t + 1, base + l]
                         i = self.lane_i[t + 1, base + l]
@@ -872,22 +875,22 @@ class Engine:
                         self.overlap[i] = ti.max(self.overlap[i], self.lane_buf[b + (9) * w + l])
                         if ti.static(self.rotation):
                             self.rfac[q] = self.lane_buf[b + 10 * w + l]
-                base += self.nlanes
+                base += w
 
     @ti.func
-    def _lanes_law(self, base, m, dt, kna, knb, t, zeta, kt_r, et_r, mu, cap_v, e_star, g_star):
-        """The law of contacts base..base+nlanes-1 of thread t's list (lanes past m repeat contact m-1), results
+    def _lanes_law(self, base, m, dt, kna, knb, t, w: ti.template(), zeta, kt_r, et_r, mu, cap_v, e_star,
+                   g_star):
+        """The law of contacts base..base+w-1 of thread t's list (lanes past m repeat contact m-1), results
         to ``lane_buf[2 t + 1]``: loads first, then straight-line arithmetic per lane, then consecutive stores."""
-        w = ti.static(self.nlanes)
         # thread t's scratch: 11 rows of w slots; t bounded so that LLVM sees b + k as consecutive slots
         b = (ti.min(ti.max(t, 0), 1023) * 2 + 1) * (11 * w)
         zero = ti.Vector([0.0, 0.0, 0.0], dt=float)
-        dd = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
-        vv = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
-        ww = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
-        ss = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(3))], dt=float)
-        rr = ti.Matrix([[0.0] * self.nlanes for _ in ti.static(range(4))], dt=float)   # r_i, r_j, m_i, m_j
-        for l in ti.static(range(self.nlanes)):
+        dd = ti.Matrix([[0.0] * w for _ in ti.static(range(3))], dt=float)
+        vv = ti.Matrix([[0.0] * w for _ in ti.static(range(3))], dt=float)
+        ww = ti.Matrix([[0.0] * w for _ in ti.static(range(3))], dt=float)
+        ss = ti.Matrix([[0.0] * w for _ in ti.static(range(3))], dt=float)
+        rr = ti.Matrix([[0.0] * w for _ in ti.static(range(4))], dt=float)   # r_i, r_j, m_i, m_j
+        for l in ti.static(range(w)):
             e = ti.min(base + l, m - 1)
             q = self.lane_q[t + 1, e]
             i = self.lane_i[t + 1, e]
@@ -916,7 +919,7 @@ class Engine:
                 wsum = ri * wi + rj * wj
                 for c in ti.static(range(3)):
                     ww[c, l] = wsum[c]
-        for l in ti.static(range(self.nlanes)):
+        for l in ti.static(range(w)):
             d = ti.Vector([dd[0, l], dd[1, l], dd[2, l]], dt=float)
             ri = rr[0, l]
             rj = rr[1, l]
