@@ -37,8 +37,9 @@ Contract
   numbers (negated where the pair's owner changed).  After a sort only new grains may be inserted (the fill
   appends), and ``set_state`` puts every grain back into its own slot.
 - CPU lane loop (``_pairs_lanes``, every law and effect but rolling resistance): pass 1 lists each block's
-  touching pairs, then evaluates the law ``LANES`` (4) contacts at a time in straight-line code whose results go
-  to consecutive per-thread scratch slots, which LLVM's SLP vectorizer packs into SIMD registers; the same
+  touching pairs, then evaluates the law ``LANES`` (4; ``TEAM_LANES``, 8, in the team loop) contacts at a time in
+  straight-line code whose results go to consecutive per-thread scratch slots, which LLVM's SLP vectorizer packs
+  into SIMD registers; the same
   arithmetic and sum order as the scalar loop (``_pair_one``, used on a GPU and with rolling resistance), so the
   same bits.  It also stores each pair's torque factor for pass 2 (``rfac``: no root there).  Two Taichi facts it
   depends on: ``+=`` on a field is an atomic add in a parallel loop (a compare-and-swap loop for f64), so sums
