@@ -189,7 +189,9 @@ class Engine:
         # overrides (tests run the GPU variant on the CPU)
         parallel = (not on_cpu) if PARALLEL_BUILD is None else bool(PARALLEL_BUILD)
         self.grid = Grid(n, model.dims, model.cell, model.origin, parallel=parallel)
-        self.nl = PairList(n, npairs, model.skin, self.grid)
+        # CPU: the list's rows filled in one scan, one id range per thread (neighbours.py _fill_regions)
+        regions = 0 if parallel else (int(cfg.cpu_max_num_threads) if on_cpu else 1)
+        self.nl = PairList(n, npairs, model.skin, self.grid, regions=regions, block=CPU_BLOCK)
         self.nz = model.dims[2]
         self._list_n = -1            # active count of the last step (a new count forces a list rebuild)
         self._need = True            # host side: rebuild the list before the next step

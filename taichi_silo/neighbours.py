@@ -13,10 +13,12 @@ Contract
 - Both parts of a row are in ascending partner id, so a grain sums its contacts in an order that does not
   depend on the skin or on when the list was built: runs are reproducible and skin-independent.
 - ``rebuild`` (a kernel body, called from the engine's rebuild kernel, which the host launches only when a
-  rebuild is due): bin the grains (``Grid.build``), count each grain's owned and received pairs
-  (parallel), an exclusive scan (serial on the CPU: no prefix-sum executor there; off the CPU grid.py's
-  ``BlockScan``, in parallel), fill the rows
-  (parallel) and carry each pair's history over from the previous list, then scatter the received entries.
+  rebuild is due): bin the grains (``Grid.build``), then list each grain's owned pairs and carry each pair's
+  history over from the previous list, then scatter the received entries.  On the CPU the owned rows are
+  listed in one scan of the 27 cells (``_fill_regions``: one contiguous id range a thread, each in its own
+  share of the pool, rows one after another); off the CPU, or when a range's rows do not fit its share, in
+  two (``_fill_compact``: count, an exclusive scan for the offsets (serial on the CPU: no prefix-sum executor
+  there; off the CPU grid.py's ``BlockScan``), fill).  Rows need not be adjacent: each has its start.
   The previous list's partners and histories are parked in arrays that are scratch between steps (the
   received entries' owner ids, the per-pair forces of the step), so the history needs one copy only.
 - A rebuild is due when some grain has moved more than skin/2 since the last build (``moved``: so no pair can
@@ -29,13 +31,15 @@ import taichi as ti
 
 from .grid import insertion_sort
 
-S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_RCV, S_COUNT = range(7)
+S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_RCV, S_REDO, S_COUNT = range(8)
 
 
 @ti.data_oriented
 class PairList:
-    def __init__(self, capacity: int, pairs: int, skin: float, grid):
+    def __init__(self, capacity: int, pairs: int, skin: float, grid, regions: int = 0, block: int = 512):
         self.grid = grid
+        self.regions = int(regions)     # CPU: rows filled in one scan, this many id ranges (0: compact)
+        self.block = int(block)         # iterations of a parallel loop that Taichi gives one CPU thread
         self.pairs = int(pairs)
         self.skin = float(skin)
         n = capacity
@@ -71,26 +75,25 @@ class PairList:
         return d.dot(d) < rc * rc
 
     @ti.func
-    def _scan_owned(self, i, x, radius, nz, write: ti.template()):
-        """Count (write False) or list (write True, from own_start[i]) the pairs grain i
-        owns: the grains j > i within the cutoff in the 27 cells around it."""
+    def _scan_owned(self, i, x, radius, nz, write: ti.template(), so, limit):
+        """The number of pairs grain i owns (the grains j > i within the cutoff in the 27 cells around it);
+        with ``write``, those that fit below slot ``limit`` are listed from slot ``so`` (and the slot after
+        the last, if below ``limit``, is overwritten: ``limit`` must not reach into another thread's rows)."""
         xi = x[i]
         ri = radius[i]
-        so = self.own_start[i]
         no = 0
         c = self.grid.cell_coords_clamped(xi, nz)
         for dz, dy in ti.ndrange((-1, 2), (-1, 2)):
             lo, hi = self.grid.row_range(c, dy, dz, nz)
             for kk in range(lo, hi):
+                # branch-free (the two tests are coin flips to a branch predictor): j goes to the next free
+                # slot whether or not it is a pair, and the count moves on only if it is
                 j = self.grid.sorted_id[kk]
-                if j > i:
-                    if self._within(j, xi, ri, x, radius):
-                        if ti.static(write):
-                            if so + no < self.pairs:
-                                self.pj[so + no] = j
-                                no += 1
-                        else:
-                            no += 1
+                ok = (j > i) & self._within(j, xi, ri, x, radius)
+                if ti.static(write):
+                    if so + no < limit:
+                        self.pj[so + no] = j
+                no += ti.select(ok, 1, 0)
         return no
 
     @ti.func
@@ -119,6 +122,96 @@ class PairList:
         return found
 
     @ti.func
+    def _fill_row(self, i, so, limit, x, radius, nz, spring: ti.template(), roll: ti.template(),
+                  park_s: ti.template(), park_r: ti.template(), has_spring: ti.template(),
+                  has_roll: ti.template(), perm: ti.template(), renumbered: ti.template()):
+        """List grain i's owned pairs from slot ``so`` (those below ``limit``), in ascending partner id, each
+        with its history carried over from the parked previous list; count each pair for its partner's
+        received part.  Returns the number of pairs found (more than listed only past ``limit``)."""
+        found = self._scan_owned(i, x, radius, nz, True, so, limit)
+        no = ti.max(ti.min(found, limit - so), 0)
+        insertion_sort(self.pj, so, no)
+        for k in range(no):
+            q = so + k
+            j = self.pj[q]
+            ti.atomic_add(self.rcv_cnt[j], 1)
+            old = -1
+            sign = 1.0
+            if ti.static(renumbered):
+                oi = perm[i]
+                oj = perm[j]
+                if oi < oj:
+                    old = self.find_old(oi, oj)
+                else:
+                    old = self.find_old(oj, oi)
+                    sign = -1.0
+            else:
+                old = self.find_old(i, j)
+            if ti.static(has_spring):
+                spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                if old >= 0:
+                    spring[q] = sign * park_s[old]
+            if ti.static(has_roll):
+                roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                if old >= 0:
+                    roll[q] = sign * park_r[old]
+        return found
+
+    @ti.func
+    def _fill_compact(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), park_s: ti.template(),
+                      park_r: ti.template(), has_spring: ti.template(), has_roll: ti.template(),
+                      serial: ti.template(), perm: ti.template(), renumbered: ti.template()):
+        """Rows one after another in id order: a count pass, the offsets (a scan), the fill."""
+        ti.loop_config(serialize=serial)
+        for i in range(n):
+            self.own_cnt[i] = self._scan_owned(i, x, radius, nz, False, 0, 0)
+            self.rcv_cnt[i] = 0
+        self._offsets(self.own_cnt, self.own_start, n, S_LAST)
+        if self.state[S_LAST] > self.pairs:
+            self.state[S_OVERFLOW] = 1
+        ti.loop_config(serialize=serial)
+        for i in range(n):
+            so = self.own_start[i]
+            limit = ti.min(so + self.own_cnt[i], self.pairs)      # the row's end: the next row is another's
+            found = self._fill_row(i, so, limit, x, radius, nz, spring, roll, park_s, park_r, has_spring,
+                                   has_roll, perm, renumbered)
+            self.own_cnt[i] = ti.max(ti.min(found, limit - so), 0)   # fewer only on overflow (flagged)
+
+    @ti.func
+    def _fill_regions(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), park_s: ti.template(),
+                      park_r: ti.template(), has_spring: ti.template(), has_roll: ti.template(),
+                      serial: ti.template(), perm: ti.template(), renumbered: ti.template()):
+        """The CPU's one-scan fill: the grains in R contiguous id ranges (R = ``regions``, one a CPU thread by
+        the engine's block trick; 1 when serial), range r listing its rows one after another in its own share
+        of the pool, slots r P / R .. (r + 1) P / R: no count pass and no scan (rows need not be adjacent:
+        each has its start).  Sets state[S_REDO] if some range's rows did not fit its share (the counts it
+        made are then void: the compact fill redoes them)."""
+        self.state[S_LAST] = 0
+        self.state[S_REDO] = 0
+        nr = ti.static(1 if serial else self.regions)
+        ti.loop_config(serialize=serial)
+        for k in range(nr * self.block):
+            if k % self.block == 0:
+                r = k // self.block
+                lo = r * n // nr
+                hi = (r + 1) * n // nr
+                so = ti.cast(ti.i64(r) * self.pairs // nr, ti.i32)
+                limit = ti.cast(ti.i64(r + 1) * self.pairs // nr, ti.i32)
+                s0 = so
+                i = lo
+                while i < hi:
+                    self.own_start[i] = so
+                    found = self._fill_row(i, so, limit, x, radius, nz, spring, roll, park_s, park_r, has_spring,
+                                           has_roll, perm, renumbered)
+                    self.own_cnt[i] = found
+                    if so + found > limit:
+                        self.state[S_REDO] = 1
+                        i = hi
+                    so += found
+                    i += 1
+                ti.atomic_add(self.state[S_LAST], so - s0)
+
+    @ti.func
     def rebuild(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), park_s: ti.template(),
                 park_r: ti.template(), has_spring: ti.template(), has_roll: ti.template(), serial: ti.template(),
                 perm: ti.template(), renumbered: ti.template()):
@@ -127,8 +220,8 @@ class PairList:
         ``park_r`` are per-pair arrays the caller does not need between steps (the pair forces and rolling
         torques of the last step): the old histories wait there while the new rows are written.
 
-        Each grain lists the pairs it owns (a count, a serial scan for the offsets, a fill: each looks only
-        at the neighbours with a higher id); the received parts are then scattered from the owned ones (an
+        Each grain lists the pairs it owns (it looks only at the neighbours with a higher id; in one scan on
+        the CPU, else a count, a scan for the offsets and a fill); the received parts are then scattered from the owned ones (an
         atomic count per receiver, a scan, an atomic fill) and each is sorted by owner id, so that their
         order does not depend on the threads.
 
@@ -149,45 +242,19 @@ class PairList:
                     park_s[q] = spring[q]
                 if ti.static(has_roll):
                     park_r[q] = roll[q]
-            self.own_cnt[i] = self._scan_owned(i, x, radius, nz, False)
             self.rcv_cnt[i] = 0
             self.new_cnt[i] = 0               # received entries written so far (the scatter below)
             self.x_ref[i] = x[i]
-        self._offsets(self.own_cnt, self.own_start, n, S_LAST)
-        total = self.state[S_LAST]
-        if total > self.pairs:
-            self.state[S_OVERFLOW] = 1
-        ti.atomic_max(self.state[S_MAX], total)
-        ti.loop_config(serialize=serial)
-        for i in range(n):
-            no = self._scan_owned(i, x, radius, nz, True)
-            self.own_cnt[i] = no          # less than counted only when the list overflowed (flagged)
-            lo = self.own_start[i]
-            insertion_sort(self.pj, lo, no)
-            for k in range(no):
-                q = lo + k
-                j = self.pj[q]
-                ti.atomic_add(self.rcv_cnt[j], 1)
-                old = -1
-                sign = 1.0
-                if ti.static(renumbered):
-                    oi = perm[i]
-                    oj = perm[j]
-                    if oi < oj:
-                        old = self.find_old(oi, oj)
-                    else:
-                        old = self.find_old(oj, oi)
-                        sign = -1.0
-                else:
-                    old = self.find_old(i, j)
-                if ti.static(has_spring):
-                    spring[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                    if old >= 0:
-                        spring[q] = sign * park_s[old]
-                if ti.static(has_roll):
-                    roll[q] = ti.Vector([0.0, 0.0, 0.0], dt=float)
-                    if old >= 0:
-                        roll[q] = sign * park_r[old]
+        if ti.static(self.regions > 0):
+            self._fill_regions(x, radius, n, nz, spring, roll, park_s, park_r, has_spring, has_roll, serial,
+                               perm, renumbered)
+            if self.state[S_REDO] != 0:     # a range's rows did not fit its share: compact rows (serial loops)
+                self._fill_compact(x, radius, n, nz, spring, roll, park_s, park_r, has_spring, has_roll, serial,
+                                   perm, renumbered)
+        else:
+            self._fill_compact(x, radius, n, nz, spring, roll, park_s, park_r, has_spring, has_roll, serial,
+                               perm, renumbered)
+        ti.atomic_max(self.state[S_MAX], self.state[S_LAST])
         self._offsets(self.rcv_cnt, self.rcv_start, n, S_RCV)
         ti.loop_config(serialize=serial)
         for i in range(n):

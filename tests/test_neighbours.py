@@ -146,6 +146,38 @@ def test_list_overflow_is_flagged_and_stops_the_run(ti_f64):
         check_state(run, d)
 
 
+@pytest.mark.parametrize("short_pool", [False, True])
+def test_one_scan_fill_by_thread_ranges_and_its_fallback_list_every_pair(ti_f64, short_pool):
+    """On the CPU the rows are filled in one scan, each thread's id range into its own share of the pool
+    (neighbours.py _fill_regions); when a range's rows do not fit its share, the compact fill (count, scan,
+    fill) takes over.  Grains 0-99 in a lattice cluster (all the pairs), 100-199 spread out (none): with a pool
+    only just big enough for all the pairs, the first range overflows its half and the fallback must still list
+    exactly the brute-force pairs, with no overflow flagged."""
+    from taichi_silo.engine import Engine
+    from taichi_silo.model import Model
+    from taichi_silo.neighbours import S_REDO
+    scene = make_scene(n=200, D=0.2, H=0.3, d=0.004, dt=1e-12)
+    model = Model.from_scene(scene)
+    g = np.arange(5) * 0.0042
+    dense = np.array([(a, b, c) for c in 0.003 + g[:4] for b in g - 0.0084 for a in g - 0.0084])
+    h = (np.arange(10) - 4.5) * 0.01
+    sparse = np.array([(a, b, 0.2) for b in h for a in h])
+    x = np.vstack([dense, sparse])
+    want = brute_within(x, model.radius, model.skin)
+    assert len(want) == 2 * 235                                   # 235 lattice edges, listed both ways
+    if short_pool:
+        model.pair_capacity = 240
+    eng = Engine(model)
+    assert eng.nl.regions == 2                                    # conftest: two CPU threads
+    eng.serial_below = 0                                          # the parallel loops: one range a thread
+    place(eng, x)
+    eng.step(len(x), 1e-12, 1)
+    assert eng.neighbour_pairs(len(x)) == want
+    d = eng.diagnostics(len(x))
+    assert d["neighbour_overflow"] == 0 and d["neighbour_pairs"] == 235
+    assert int(eng.nl.state[S_REDO]) == (1 if short_pool else 0)
+
+
 def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     """Below SERIAL_BELOW grains (or on one thread) the step's loops run serially, many steps to a kernel
     launch (up to the next list rebuild); above it, many steps run in one parallel loop of one block of grains
