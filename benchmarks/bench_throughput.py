@@ -26,7 +26,10 @@ at 30 % with random velocities, the same arrays in both codes.  LAMMPS runs with
 (``limit_damping``: no pull at the end of a contact), the same normal law as ours; it integrates with
 velocity Verlet, ours with semi-implicit Euler.
 
-Usage: python benchmarks/bench_throughput.py [--n 2000,10000,50000] [--packings loose,dense] [--check]
+Repeats: ``--repeat K`` runs the interleaved sequence K times and takes each code's best run (the one the shared
+machine disturbed least; every run is listed in the table's notes and the JSON).
+
+Usage: python benchmarks/bench_throughput.py [--n 2000,10000,50000] [--packings loose,dense] [--check] [--repeat K]
        [--first-step] [--breakdown] [--arch gpu --no-lammps] [--json out.json] [--markdown table.md]
 """
 
@@ -235,7 +238,7 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_gather_integrate(n: ti.i32, dt: float):
-        eng._gather_integrate(n, dt, serial)
+        eng._gather_integrate(n, dt, serial, 1)
 
     touch = ti.field(ti.i32, ())
 
@@ -337,6 +340,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2, help="our CPU threads")
     ap.add_argument("--arch", default="cpu", choices=("cpu", "gpu"))
     ap.add_argument("--steps", type=int, default=0, help="measured steps (default: by N, DEFAULT_STEPS)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run the interleaved sequence this many times; each code's best run counts (all listed)")
     ap.add_argument("--no-lammps", action="store_true")
     ap.add_argument("--check", action="store_true", help="physics check (base force) at the smallest two N")
     ap.add_argument("--check-steps", type=int, default=4000)
@@ -386,13 +391,17 @@ def main(argv=None):
                     seq.append(("lammps", ranks[k]))
                 if k < len(precs):
                     seq.append(("ours", precs[k]))
-            for code, arg in seq:
+            every = {}       # key -> grain-steps/s of each repeat
+            for code, arg in seq * a.repeat:
                 if code == "lammps":
                     r = spawn(["lammps"] + base + ["--rank-count", str(arg)])
-                    res[f"lammps_r{arg}"] = r
+                    key = f"lammps_r{arg}"
                 else:
                     r = spawn(["ours"] + base + ["--precision", arg])
-                    res[f"ours_{arg}"] = r
+                    key = f"ours_{arg}"
+                every.setdefault(key, []).append(r["grain_steps_per_s"])
+                if key not in res or r["grain_steps_per_s"] > res[key]["grain_steps_per_s"]:
+                    res[key] = r     # the best of the repeats: the run least disturbed by the machine
                 runs.append(r)
                 nb = (f", {r['rebuilds']} list rebuilds, {r['list_per_grain']:.1f} listed/grain"
                       if "rebuilds" in r else "")
@@ -402,7 +411,8 @@ def main(argv=None):
             best = max((res[k]["grain_steps_per_s"] for k in res if k.startswith("lammps")), default=None)
             best_r = max((k for k in res if k.startswith("lammps")), key=lambda k: res[k]["grain_steps_per_s"],
                          default=None)
-            row = dict(n=n, packing=pk, steps=steps, lammps_best=best, lammps_best_ranks=best_r)
+            row = dict(n=n, packing=pk, steps=steps, lammps_best=best, lammps_best_ranks=best_r, repeat=a.repeat,
+                       every={k: [round(x) for x in v] for k, v in every.items()})
             for p in precs:
                 o = res[f"ours_{p}"]
                 row[f"ours_{p}"] = o["grain_steps_per_s"]
@@ -495,6 +505,11 @@ def markdown(rows, precs, lmp) -> str:
             c += [f"{r.get('lammps_B_per_grain', float('nan')):.0f}"]
         c += [fmt(r.get(f"ours_{precs[0]}_steps_per_rebuild"), 1)]
         out.append("| " + " | ".join(c) + " |")
+    if any(r.get("repeat", 1) > 1 for r in rows):
+        out += ["", "Each code's best of the repeats above; every repeat [grain-steps/s]:", ""]
+        for r in rows:
+            out.append(f"- {r['n']} {r['packing']}: " + "; ".join(
+                f"{k} " + ", ".join(f"{x:.3g}" for x in v) for k, v in r.get("every", {}).items()))
     # per CPU-second (ours: process CPU time of the measured block; LAMMPS 1 rank: loop time x its reported
     # CPU use): robust against other users' load, a measure of work per grain-step, not of parallel speed
     h = "| N | packing | " + " | ".join(f"ours {p} [grain-steps per CPU-s]" for p in precs)

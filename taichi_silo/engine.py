@@ -185,6 +185,7 @@ class Engine:
         cfg = ti.lang.impl.current_cfg()
         on_cpu = cfg.arch in (ti.x64, ti.arm64)
         self.on_cpu = on_cpu
+        self._bits = ti.i64 if cfg.default_fp == ti.f64 else ti.i32     # a float's bits (_forget)
         # binning and scans in parallel loops off the CPU (a serial loop on a GPU is one thread); PARALLEL_BUILD
         # overrides (tests run the GPU variant on the CPU)
         parallel = (not on_cpu) if PARALLEL_BUILD is None else bool(PARALLEL_BUILD)
@@ -552,7 +553,7 @@ class Engine:
     @ti.kernel
     def _step(self, n: ti.i32, dt: float, serial: ti.template()) -> ti.i32:
         self._pairs(n, dt, serial)
-        self._gather_integrate(n, dt, serial)
+        self._gather_integrate(n, dt, serial, 1)
         return self.nl.state[S_NEED]
 
     @ti.kernel
@@ -594,8 +595,9 @@ class Engine:
                             self._pair_one(i, dt, kna, knb)
                     target += self.threads
                     self._barrier(target)
+                    keep = ti.select(done == count - 1, 1, 0)     # the launch's last step (see _gather_one)
                     for i in range(lo, hi):
-                        self._gather_one(i, dt, big_r, z_base, gz)
+                        self._gather_one(i, dt, big_r, z_base, gz, keep)
                     target += self.threads
                     self._barrier(target)
                     done += 1
@@ -651,7 +653,7 @@ class Engine:
         for _ in range(1):
             while done < count and need == 0:
                 self._pairs(n, dt, True)
-                self._gather_integrate(n, dt, True)
+                self._gather_integrate(n, dt, True, ti.select(done == count - 1, 1, 0))
                 done += 1
                 need = self.nl.state[S_NEED]
         return done * 2 + need
@@ -957,19 +959,33 @@ class Engine:
                 self.lane_buf[b + 10 * w + l] = -rj / ti.sqrt(ti.max(d.dot(d), TINY))
 
     @ti.func
-    def _gather_integrate(self, n, dt, serial: ti.template()):
+    def _gather_integrate(self, n, dt, serial: ti.template(), keep):
         """Pass 2: each grain adds the negated forces of the pairs it receives (in ascending owner id), then
-        the side wall and the base, and integrates."""
+        the side wall and the base, and integrates (``keep``: see ``_gather_one``)."""
         big_r = self.pos64[0]
         z_base = self.pos64[1]
         gz = self.par[P_GZ]
         ti.loop_config(serialize=serial)
         for i in range(n):
-            self._gather_one(i, dt, big_r, z_base, gz)
+            self._gather_one(i, dt, big_r, z_base, gz, keep)
 
     @ti.func
-    def _gather_one(self, i, dt, big_r, z_base, gz):
-        """Pass 2 for grain i."""
+    def _forget(self, a: ti.template(), i):
+        """a[i] := 0, written only where some component is not zero (most grains touch no wall: a load instead
+        of a store that would dirty the line; a test of the bits, so that -0.0 is stored as 0.0 as before)."""
+        s = a[i]
+        bits = ti.cast(0, self._bits)
+        for c in ti.static(range(3)):
+            bits |= ti.bit_cast(s[c], self._bits)
+        if bits != 0:
+            a[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+
+    @ti.func
+    def _gather_one(self, i, dt, big_r, z_base, gz, keep):
+        """Pass 2 for grain i.  The grain's total force, torque, overlap ratio and wall forces are stored only
+        when ``keep`` is 1, at the last step of a launch, which is where the host reads them (diagnostics,
+        sensors, accessors): no step reads them back (pass 1 starts each sum from zero), and at 1M loose grains
+        the step is limited by memory traffic, of which these stores were a tenth."""
         xi = self.x_old[i]
         vi, ri, mi, wi = self._grain(i)
         fi = self.f[i]
@@ -1003,11 +1019,11 @@ class Engine:
                                 self.wall_friction, self._roll_wall, dt)
             ti_ += tw
             ovl = ti.max(ovl, delta_w / ri)
-        else:
+        else:       # no contact: the history is forgotten (stored only if it was not zero: no line dirtied)
             if ti.static(self.wall_friction):
-                self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                self._forget(self.spring_wall, i)
             if ti.static(self.rolling):
-                self.roll_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                self._forget(self.roll_wall, i)
         # base plate at z = z_base, normal +z
         delta_b = ti.cast(ri - (xi[2] - z_base), float)
         fb = ti.Vector([0.0, 0.0, 0.0], dt=float)
@@ -1020,17 +1036,18 @@ class Engine:
             ovl = ti.max(ovl, delta_b / ri)
         else:
             if ti.static(self.base_friction):
-                self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                self._forget(self.spring_base, i)
             if ti.static(self.rolling):
-                self.roll_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                self._forget(self.roll_base, i)
         fi = fi + fw + fb
-        self.f[i] = fi
-        if ti.static(self.sensors):
-            self.base_fz[i] = ti.cast(fb[2], ti.f64)
-            self.wall_fz[i] = ti.cast(fw[2], ti.f64)
-        self.overlap[i] = ovl
-        if ti.static(self.rotation):
-            self.tq[i] = ti_
+        if keep != 0:
+            self.f[i] = fi
+            if ti.static(self.sensors):
+                self.base_fz[i] = ti.cast(fb[2], ti.f64)
+                self.wall_fz[i] = ti.cast(fw[2], ti.f64)
+            self.overlap[i] = ovl
+            if ti.static(self.rotation):
+                self.tq[i] = ti_
         # semi-implicit Euler: velocity first, then position (f64), then spin
         a = fi * (1.0 / mi)
         if ti.static(self.tilted):
