@@ -206,6 +206,7 @@ class Engine:
             self.lane_buf = ti.field(float, (2 * self.threads + 1) * 11 * max(self.nlanes, self.team_lanes))
             self.lane_q = ti.field(ti.i32, (self.threads + 2, self.lane_cap + 16))
             self.lane_i = ti.field(ti.i32, (self.threads + 2, self.lane_cap + 16))
+            self.lane_dv = ti.field(float, (self.threads + 2, 3, self.lane_cap + 16))   # d of each listed contact
             self.ncon = ti.field(ti.i32, n)              # contacts each grain owned in its last pass 1
             if self.rotation:   # per pair: -r_j / |d| of the partner's torque, so that pass 2 takes no root
                 self.rfac = ti.field(float, npairs)
@@ -772,7 +773,7 @@ class Engine:
                     self.spring[q] = s_new
                 self.fpair[q] = force
                 if ti.static(self.lanes and self.rotation):     # pass 2's factor (see _lanes_law)
-                    self.rfac[q] = -rj / ti.sqrt(ti.max(dist2, TINY))
+                    self.rfac[q] = -rj / dist         # = pass 2's -r / sqrt(max(d.d, TINY)): d.d > TINY here
                 fi += force
                 if ti.static(self.rotation):
                     ti_ += (-ri * nrm).cross(force)
@@ -847,6 +848,8 @@ class Engine:
                         touch = (dist2 < rs * rs) & (dist2 > 0.0)
                         self.lane_q[t + 1, m] = q
                         self.lane_i[t + 1, m] = i
+                        for c in ti.static(range(3)):   # the law loads d from here, lanes in one vector
+                            self.lane_dv[t + 1, c, m] = d[c]
                         m += ti.select(touch, 1, 0)
                         self.fpair[q] = zero
                         if ti.static(self.rotation):
@@ -900,7 +903,10 @@ class Engine:
             q = self.lane_q[t + 1, e]
             i = self.lane_i[t + 1, e]
             j = self.nl.pj[q]
-            d = ti.cast(self.x[i] - self.x[j], float)
+            # d as the contact test formed it (the same bits), from consecutive scratch slots: a vector load
+            # (slots past m hold stale finite values; those lanes are discarded)
+            tt = ti.min(ti.max(t, 0), 1023) + 1
+            d = ti.Vector([self.lane_dv[tt, c, base + l] for c in ti.static(range(3))])
             v_c = self.v[i] - self.v[j]
             wi = zero
             wj = zero
@@ -955,8 +961,9 @@ class Engine:
                 self.lane_buf[b + (3 + c) * w + l] = s_new[c]
                 self.lane_buf[b + (6 + c) * w + l] = tq[c]
             self.lane_buf[b + (9) * w + l] = delta / ti.min(ri, rj)
-            if ti.static(self.rotation):    # what pass 2 computed from x_old, the same bits (d is exact)
-                self.lane_buf[b + 10 * w + l] = -rj / ti.sqrt(ti.max(d.dot(d), TINY))
+            if ti.static(self.rotation):    # what pass 2 computed from x_old, the same bits (d is exact, and
+                # the contact test's d.d > 0 of touching grains is above TINY unless two centres are 1e-15 m apart)
+                self.lane_buf[b + 10 * w + l] = -rj / dist
 
     @ti.func
     def _gather_integrate(self, n, dt, serial: ti.template(), keep):
