@@ -57,7 +57,7 @@ SETTLE_MAX = {2000: 30000, 10000: 20000, 50000: 12000, 200000: 10000, 1000000: 6
 PHYS = dict(d=0.004, density=2700.0, k_n=1.04e6 * 0.004, e=0.9, mu=0.3, wall_friction=0.3, base_friction=0.3,
             dt=1e-5, seed=1, clamp_normal=True, settle_ratio=1e-5)
 E_YOUNG = 1.04e6  # k_n = E d = 4160 N/m (paper_4mm_50mm)
-DEFAULT_STEPS = {2000: 3000, 10000: 1000, 50000: 300, 200000: 60, 1000000: 12, 2000000: 6, 4000000: 4}
+DEFAULT_STEPS = {2000: 3000, 10000: 1000, 50000: 300, 200000: 150, 1000000: 40, 2000000: 6, 4000000: 4}
 
 SCENE = """
 [silo]
