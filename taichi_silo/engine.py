@@ -11,7 +11,9 @@ Contract
   wall forces, and integrate with semi-implicit (symplectic) Euler: v += a dt, then x += v dt, then
   omega += alpha dt (pass 2).  No atomics: each grain sums its own forces, in ascending partner id, so every
   run is reproducible and Newton's third law holds exactly.  Pass 2 reads the partners' positions from a
-  copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.
+  copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.  A grain's total force,
+  torque, overlap ratio and wall forces (``f``, ``tq``, ``overlap``, ``base_fz``, ``wall_fz``) are stored at the
+  last step of each launch only: between launches (where the host reads them) they are the last step's.
 - On the CPU each parallel loop costs a thread-pool round trip (50-120 us on these machines).  With several
   threads and at least ``SERIAL_BELOW`` active grains, many steps run inside one parallel loop of one block per
   thread (``_steps_team``): each block advances a contiguous range of grains, and spin barriers on an atomic
