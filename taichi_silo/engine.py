@@ -747,6 +747,7 @@ class Engine:
         fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
         ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
         ovl = 0.0
+        ncon = 0
         lo = self.nl.own_start[i]
         for q in range(lo, lo + self.nl.own_cnt[i]):
             j = self.nl.pj[q]
@@ -755,6 +756,7 @@ class Engine:
             rj = self.radius[j]
             rs = ri + rj
             if dist2 < rs * rs and dist2 > 0.0:
+                ncon += 1
                 dist = ti.sqrt(dist2)
                 nrm = d * (1.0 / dist)
                 delta = rs - dist
@@ -800,6 +802,8 @@ class Engine:
         self.overlap[i] = ovl
         if ti.static(self.rotation):
             self.tq[i] = ti_
+        if ti.static(self.lanes):       # pass 2 reads the sums only of a grain that owned a contact
+            self.ncon[i] = ncon
 
     @ti.func
     def _pairs_lanes(self, g0, g1, dt, kna, knb, t, w: ti.template()):
@@ -837,10 +841,6 @@ class Engine:
                     xi = self.x[i]
                     ri = self.radius[i]
                     self.x_old[i] = xi
-                    self.f[i] = zero
-                    self.overlap[i] = 0.0
-                    if ti.static(self.rotation):
-                        self.tq[i] = zero
                     m0 = m
                     for q in range(lo, hi):
                         j = self.nl.pj[q]
@@ -859,6 +859,11 @@ class Engine:
                         if ti.static(self.grain_friction):
                             self.spring[q] = ti.select(touch, self.spring[q], zero)
                     self.ncon[i] = m - m0
+                    if m > m0:      # the sums the read-back adds to (a grain with none: pass 2 starts from zero)
+                        self.f[i] = zero
+                        self.overlap[i] = 0.0
+                        if ti.static(self.rotation):
+                            self.tq[i] = zero
                 g += 1
             if m == 0 and g < g1 and self.nl.own_cnt[g] > self.lane_cap:
                 self._pair_one(g, dt, kna, knb)   # a row longer than the whole scratch
@@ -997,11 +1002,19 @@ class Engine:
         the step is limited by memory traffic, of which these stores were a tenth."""
         xi = self.x_old[i]
         vi, ri, mi, wi = self._grain(i)
-        fi = self.f[i]
+        fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
         ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
-        if ti.static(self.rotation):
-            ti_ = self.tq[i]
-        ovl = self.overlap[i]
+        ovl = 0.0
+        # pass 1's sums; the lane loop leaves them unwritten for a grain that owned no contact (zero: what they
+        # would hold), so that a loose grain's step neither stores nor loads them (memory traffic at 1M)
+        owned = 1
+        if ti.static(self.lanes):
+            owned = self.ncon[i]
+        if owned != 0:
+            fi = self.f[i]
+            if ti.static(self.rotation):
+                ti_ = self.tq[i]
+            ovl = self.overlap[i]
         lo = self.nl.rcv_start[i]
         for c in range(lo, lo + self.nl.rcv_cnt[i]):
             # no test and no branch: the owner stored zero for a pair not in contact, and counted the
