@@ -234,11 +234,11 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_pairs(n: ti.i32, dt: float):
-        eng._pairs(n, dt, serial)
+        eng._pairs(n, dt, serial, 0)
 
     @ti.kernel
     def k_gather_integrate(n: ti.i32, dt: float):
-        eng._gather_integrate(n, dt, serial, 1)
+        eng._gather_integrate(n, dt, serial, 1, 0)   # (writes x_old: x stays, see engine._xr)
 
     touch = ti.field(ti.i32, ())
 

@@ -96,6 +96,8 @@ SPIN_MAX = 1 << 30      # a barrier that waits longer than this many polls (tens
 # in space are close in memory (a 50k packing in random order steps 2x slower than in cell order here;
 # docs/performance.md).  Below SORT_FROM everything fits in the caches and slots keep their ids.
 SORT_FROM = 4096
+H_WALL = 1 | 4              # whist bits (_gather_one): the wall's spring and rolling angle may be non-zero
+H_BASE = 2 | 8              # the same for the base
 PARALLEL_BUILD = None       # None: list rebuild's binning and scans in parallel loops off the CPU only
 SORT_EVERY = 1000
 LANE_CAP = 1024             # contacts listed per block of grains (thread scratch of _pairs_lanes)
@@ -172,6 +174,10 @@ class Engine:
             self.spring_wall = ti.Vector.field(3, float, n)
         if self.base_friction:
             self.spring_base = ti.Vector.field(3, float, n)
+        # per grain: which of its wall histories may be non-zero (H_WALL, H_BASE bits; set where unsure)
+        self.wall_history = self.wall_friction or self.base_friction or self.rolling
+        if self.wall_history:
+            self.whist = ti.field(ti.u8, n)
         # template arguments of _wall; read only where the matching friction switch is on
         self._spring_wall = self.spring_wall if self.wall_friction else self.x
         self._spring_base = self.spring_base if self.base_friction else self.x
@@ -254,6 +260,8 @@ class Engine:
         self.pos64.from_numpy(np.array([par[P_R], par[P_ZB], par[P_TOP]], dtype=np.float64))
         self.ident.from_numpy(np.arange(self.capacity, dtype=np.int32))
         self._sorted_n = 0
+        if self.wall_history:
+            self.whist.fill(H_WALL | H_BASE)
         self.radius.from_numpy(m.radius.astype(self.radius.to_numpy().dtype))
         self.mass.from_numpy(m.mass.astype(self.mass.to_numpy().dtype))
         if self.rotation:
@@ -550,13 +558,18 @@ class Engine:
                 a[k] = ti.cast(self.x_old[k][0], a.dtype)
         for k in range(n):
             self.nl.new_cnt[k] = self.ident[self.perm[k]]
+            if ti.static(self.wall_history):      # not renumbered: every history may be non-zero
+                self.whist[k] = ti.cast(H_WALL | H_BASE, ti.u8)
         for k in range(n):
             self.ident[k] = self.nl.new_cnt[k]
 
     @ti.kernel
     def _step(self, n: ti.i32, dt: float, serial: ti.template()) -> ti.i32:
-        self._pairs(n, dt, serial)
-        self._gather_integrate(n, dt, serial, 1)
+        self._pairs(n, dt, serial, 0)
+        self._gather_integrate(n, dt, serial, 1, 0)
+        ti.loop_config(serialize=serial)
+        for i in range(n):      # the step's positions, from the buffer pass 2 wrote (see _xr)
+            self.x[i] = self.x_old[i]
         return self.nl.state[S_NEED]
 
     @ti.kernel
@@ -592,20 +605,23 @@ class Engine:
                     if ti.static(self.lanes):
                         # one copy per thread with its scratch row a constant: with a run-time row LLVM's SLP
                         # vectorizer does not see the scratch stores as consecutive (measured: scalar code)
-                        self._pairs_lanes(lo1, hi1, dt, kna, knb, t, self.team_lanes)
+                        self._pairs_lanes(lo1, hi1, dt, kna, knb, t, self.team_lanes, done % 2)
                     else:
                         for i in range(lo, hi):
-                            self._pair_one(i, dt, kna, knb)
+                            self._pair_one(i, dt, kna, knb, done % 2)
                     target += self.threads
                     self._barrier(target)
                     keep = ti.select(done == count - 1, 1, 0)     # the launch's last step (see _gather_one)
                     for i in range(lo, hi):
-                        self._gather_one(i, dt, big_r, z_base, gz, keep)
+                        self._gather_one(i, dt, big_r, z_base, gz, keep, done % 2)
                     target += self.threads
                     self._barrier(target)
                     done += 1
                     if self.nl.state[S_NEED] != 0 or self.team[2] != 0:
                         go = 0
+                if done % 2 == 1:       # the positions are in x_old: back to x (this block's grains; see _xr)
+                    for i in range(lo, hi):
+                        self.x[i] = self.x_old[i]
                 if t == 0:
                     self.team[1] = done
         return self.team[1] * 4 + self.team[2] * 2 + self.nl.state[S_NEED]
@@ -655,10 +671,13 @@ class Engine:
         ti.loop_config(serialize=True)
         for _ in range(1):
             while done < count and need == 0:
-                self._pairs(n, dt, True)
-                self._gather_integrate(n, dt, True, ti.select(done == count - 1, 1, 0))
+                self._pairs(n, dt, True, done % 2)
+                self._gather_integrate(n, dt, True, ti.select(done == count - 1, 1, 0), done % 2)
                 done += 1
                 need = self.nl.state[S_NEED]
+            if done % 2 == 1:        # the positions are in x_old: back to x (see _xr)
+                for i in range(n):
+                    self.x[i] = self.x_old[i]
         return done * 2 + need
 
     @ti.func
@@ -724,7 +743,7 @@ class Engine:
         return self.v[i], self.radius[i], self.mass[i], wi
 
     @ti.func
-    def _pairs(self, n, dt, serial: ti.template()):
+    def _pairs(self, n, dt, serial: ti.template(), p):
         """Pass 1: each grain evaluates the pairs it owns, keeps their forces in the pair slots, and sums them
         (with their torques) as the first part of its own force."""
         kna = self.par[P_KNA]
@@ -732,17 +751,16 @@ class Engine:
         if ti.static(self.lanes and serial):     # one thread: lane scratch 0
             ti.loop_config(serialize=True)
             for _ in range(1):
-                self._pairs_lanes(0, n, dt, kna, knb, 0, self.nlanes)
+                self._pairs_lanes(0, n, dt, kna, knb, 0, self.nlanes, p)
         else:
             ti.loop_config(serialize=serial)
             for i in range(n):
-                self._pair_one(i, dt, kna, knb)
+                self._pair_one(i, dt, kna, knb, p)
 
     @ti.func
-    def _pair_one(self, i, dt, kna, knb):
-        """Pass 1 for grain i."""
-        xi = self.x[i]
-        self.x_old[i] = xi
+    def _pair_one(self, i, dt, kna, knb, p):
+        """Pass 1 for grain i (positions in buffer ``p``, see ``_xr``)."""
+        xi = self._xr(p, i)
         vi, ri, mi, wi = self._grain(i)
         fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
         ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
@@ -751,7 +769,7 @@ class Engine:
         lo = self.nl.own_start[i]
         for q in range(lo, lo + self.nl.own_cnt[i]):
             j = self.nl.pj[q]
-            d = ti.cast(xi - self.x[j], float)      # relative vector in f64, then cast
+            d = ti.cast(xi - self._xr(p, j), float)      # relative vector in f64, then cast
             dist2 = d.dot(d)
             rj = self.radius[j]
             rs = ri + rj
@@ -806,7 +824,7 @@ class Engine:
             self.ncon[i] = ncon
 
     @ti.func
-    def _pairs_lanes(self, g0, g1, dt, kna, knb, t, w: ti.template()):
+    def _pairs_lanes(self, g0, g1, dt, kna, knb, t, w: ti.template(), p):
         """Pass 1 for grains g0..g1-1 on CPU thread t, the contact law ``w`` contacts at a time.  Blocks of
         grains: (1) each grain's owned pairs are tested for contact in order and the touching ones listed
         (``lane_q``/``lane_i``, thread t's scratch; a pair not touching gets zero force and loses its history);
@@ -836,29 +854,39 @@ class Engine:
                 lo = self.nl.own_start[i]
                 hi = lo + self.nl.own_cnt[i]
                 if hi - lo > self.lane_cap // 2:
-                    self._pair_one(i, dt, kna, knb)
+                    self._pair_one(i, dt, kna, knb, p)
                 else:
-                    xi = self.x[i]
-                    ri = self.radius[i]
-                    self.x_old[i] = xi
                     m0 = m
-                    for q in range(lo, hi):
-                        j = self.nl.pj[q]
-                        d = ti.cast(xi - self.x[j], float)
-                        dist2 = d.dot(d)
-                        rs = ri + self.radius[j]
-                        touch = (dist2 < rs * rs) & (dist2 > 0.0)
-                        self.lane_q[t + 1, m] = q
-                        self.lane_i[t + 1, m] = i
-                        for c in ti.static(range(3)):   # the law loads d from here, lanes in one vector
-                            self.lane_dv[t + 1, c, m] = d[c]
-                        m += ti.select(touch, 1, 0)
-                        self.fpair[q] = zero
-                        if ti.static(self.rotation):
-                            self.rfac[q] = 0.0
-                        if ti.static(self.grain_friction):
-                            self.spring[q] = ti.select(touch, self.spring[q], zero)
-                    self.ncon[i] = m - m0
+                    if hi > lo:     # (a grain that owns no pair loads nothing: memory traffic at 1M)
+                        xi = self._xr(p, i)
+                        ri = self.radius[i]
+                        for q in range(lo, hi):
+                            j = self.nl.pj[q]
+                            d = ti.cast(xi - self._xr(p, j), float)
+                            dist2 = d.dot(d)
+                            rs = ri + self.radius[j]
+                            touch = (dist2 < rs * rs) & (dist2 > 0.0)
+                            self.lane_q[t + 1, m] = q
+                            self.lane_i[t + 1, m] = i
+                            for c in ti.static(range(3)):   # the law loads d from here, lanes in one vector
+                                self.lane_dv[t + 1, c, m] = d[c]
+                            m += ti.select(touch, 1, 0)
+                            # a pair not touching gets zero force and forgets its history; its slots are stored
+                            # only if not zero already (the contact ended this step: rare, so the branch is
+                            # predictable; a touching pair's slots are stored by the read-back below)
+                            stale = self._nonzero(self.fpair[q])
+                            if ti.static(self.rotation):
+                                stale |= ti.bit_cast(self.rfac[q], self._bits) != 0
+                            if ti.static(self.grain_friction):
+                                stale |= self._nonzero(self.spring[q])
+                            if stale & (touch == 0):
+                                self.fpair[q] = zero
+                                if ti.static(self.rotation):
+                                    self.rfac[q] = 0.0
+                                if ti.static(self.grain_friction):
+                                    self.spring[q] = zero
+                    if self.ncon[i] != m - m0:
+                        self.ncon[i] = m - m0
                     if m > m0:      # the sums the read-back adds to (a grain with none: pass 2 starts from zero)
                         self.f[i] = zero
                         self.overlap[i] = 0.0
@@ -866,7 +894,7 @@ class Engine:
                             self.tq[i] = zero
                 g += 1
             if m == 0 and g < g1 and self.nl.own_cnt[g] > self.lane_cap:
-                self._pair_one(g, dt, kna, knb)   # a row longer than the whole scratch
+                self._pair_one(g, dt, kna, knb, p)   # a row longer than the whole scratch
                 g += 1
             base = 0
             while base < m:
@@ -973,7 +1001,7 @@ class Engine:
                 self.lane_buf[b + 10 * w + l] = -rj / dist
 
     @ti.func
-    def _gather_integrate(self, n, dt, serial: ti.template(), keep):
+    def _gather_integrate(self, n, dt, serial: ti.template(), keep, p):
         """Pass 2: each grain adds the negated forces of the pairs it receives (in ascending owner id), then
         the side wall and the base, and integrates (``keep``: see ``_gather_one``)."""
         big_r = self.pos64[0]
@@ -981,27 +1009,49 @@ class Engine:
         gz = self.par[P_GZ]
         ti.loop_config(serialize=serial)
         for i in range(n):
-            self._gather_one(i, dt, big_r, z_base, gz, keep)
+            self._gather_one(i, dt, big_r, z_base, gz, keep, p)
 
     @ti.func
     def _forget(self, a: ti.template(), i):
         """a[i] := 0, written only where some component is not zero (most grains touch no wall: a load instead
         of a store that would dirty the line; a test of the bits, so that -0.0 is stored as 0.0 as before)."""
-        s = a[i]
-        bits = ti.cast(0, self._bits)
-        for c in ti.static(range(3)):
-            bits |= ti.bit_cast(s[c], self._bits)
-        if bits != 0:
+        if self._nonzero(a[i]):
             a[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
 
     @ti.func
-    def _gather_one(self, i, dt, big_r, z_base, gz, keep):
+    def _xr(self, p, i):
+        """Position of grain i at the start of the step from buffer p: ``x`` (p = 0) or ``x_old`` (p = 1).  The
+        steps of a launch use the two in turn: step k reads buffer k % 2 and pass 2 writes the other, so that
+        pass 2 may move the grains it has finished while others still read their start positions (a copy per
+        step before); after an odd number of steps the launch copies x_old back to x, where everything else
+        (the list rebuild, the host) reads the positions.  The branch is the same for the whole step."""
+        r = ti.Vector([0.0, 0.0, 0.0], dt=ti.f64)
+        if p == 0:
+            r = self.x[i]
+        else:
+            r = self.x_old[i]
+        return r
+
+    @ti.func
+    def _nonzero(self, a):
+        """Whether some component of vector ``a`` has a bit set (-0.0 counts: a store of it is not skipped)."""
+        bits = ti.cast(0, self._bits)
+        for c in ti.static(range(3)):
+            bits |= ti.bit_cast(a[c], self._bits)
+        return bits != 0
+
+    @ti.func
+    def _gather_one(self, i, dt, big_r, z_base, gz, keep, p):
         """Pass 2 for grain i.  The grain's total force, torque, overlap ratio and wall forces are stored only
         when ``keep`` is 1, at the last step of a launch, which is where the host reads them (diagnostics,
         sensors, accessors): no step reads them back (pass 1 starts each sum from zero), and at 1M loose grains
-        the step is limited by memory traffic, of which these stores were a tenth."""
-        xi = self.x_old[i]
-        vi, ri, mi, wi = self._grain(i)
+        the step is limited by memory traffic, of which these stores were a tenth.  For the same reason a grain
+        that touches nothing loads neither its spin, inertia, mass nor wall histories, and stores no spin:
+        ``whist`` says which wall histories may be non-zero (a byte instead of 48), a zero force needs no mass
+        (a = 0) and a zero torque leaves the spin as it was (w + 0 = w): the same values."""
+        xi = self._xr(p, i)
+        vi = self.v[i]
+        ri = self.radius[i]
         fi = ti.Vector([0.0, 0.0, 0.0], dt=float)
         ti_ = ti.Vector([0.0, 0.0, 0.0], dt=float)
         ovl = 0.0
@@ -1019,48 +1069,70 @@ class Engine:
         for c in range(lo, lo + self.nl.rcv_cnt[i]):
             # no test and no branch: the owner stored zero for a pair not in contact, and counted the
             # pair's overlap ratio (relative to the smaller grain) for both grains
-            p = self.nl.rcv_p[c]
-            force = -self.fpair[p]
+            q = self.nl.rcv_p[c]
+            force = -self.fpair[q]
             fi += force
             if ti.static(self.rotation):
-                d = ti.cast(xi - self.x_old[self.nl.rcv_j[c]], float)
+                d = ti.cast(xi - self._xr(p, self.nl.rcv_j[c]), float)
                 if ti.static(self.lanes):       # the factor pass 1 stored (the lane loop; zero off contact)
-                    ti_ += d.cross(force) * self.rfac[p]
+                    ti_ += d.cross(force) * self.rfac[q]
                 else:
                     ti_ += d.cross(force) * (-ri / ti.sqrt(ti.max(d.dot(d), TINY)))
             if ti.static(self.rolling):
-                ti_ -= self.mpair[p]
-        # side wall: inner surface of the cylinder of radius R
+                ti_ -= self.mpair[q]
+        # side wall: inner surface of the cylinder of radius R; base plate at z = z_base, normal +z
         rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])        # f64
         delta_w = ti.cast(ri + rho - big_r, float)
+        delta_b = ti.cast(ri - (xi[2] - z_base), float)
+        on_wall = delta_w > 0.0 and rho > 0.0
+        on_base = delta_b > 0.0
+        mi = 0.0
+        wi = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        if on_wall or on_base:
+            mi = self.mass[i]
+            if ti.static(self.rotation):
+                wi = self.w[i]
+        hist = 0        # bits: wall spring, base spring, wall rolling angle, base rolling angle may be non-zero
+        if ti.static(self.wall_history):
+            hist = ti.cast(self.whist[i], ti.i32)
+        hist_new = hist
         fw = ti.Vector([0.0, 0.0, 0.0], dt=float)
-        if delta_w > 0.0 and rho > 0.0:
+        if on_wall:
             nrm = ti.Vector([-xi[0] / rho, -xi[1] / rho, 0.0], dt=float)
             fw, tw = self._wall(i, nrm, delta_w, vi, wi, ri, mi, GW,
                                 self._spring_wall,
                                 self.wall_friction, self._roll_wall, dt)
             ti_ += tw
             ovl = ti.max(ovl, delta_w / ri)
+            hist_new |= H_WALL
         else:       # no contact: the history is forgotten (stored only if it was not zero: no line dirtied)
             if ti.static(self.wall_friction):
-                self._forget(self.spring_wall, i)
+                if hist & 1:
+                    self._forget(self.spring_wall, i)
             if ti.static(self.rolling):
-                self._forget(self.roll_wall, i)
-        # base plate at z = z_base, normal +z
-        delta_b = ti.cast(ri - (xi[2] - z_base), float)
+                if hist & 4:
+                    self._forget(self.roll_wall, i)
+            hist_new &= ~H_WALL
         fb = ti.Vector([0.0, 0.0, 0.0], dt=float)
-        if delta_b > 0.0:
+        if on_base:
             nrm = ti.Vector([0.0, 0.0, 1.0], dt=float)
             fb, tb = self._wall(i, nrm, delta_b, vi, wi, ri, mi, GB,
                                 self._spring_base,
                                 self.base_friction, self._roll_base, dt)
             ti_ += tb
             ovl = ti.max(ovl, delta_b / ri)
+            hist_new |= H_BASE
         else:
             if ti.static(self.base_friction):
-                self._forget(self.spring_base, i)
+                if hist & 2:
+                    self._forget(self.spring_base, i)
             if ti.static(self.rolling):
-                self._forget(self.roll_base, i)
+                if hist & 8:
+                    self._forget(self.roll_base, i)
+            hist_new &= ~H_BASE
+        if ti.static(self.wall_history):
+            if hist_new != hist:
+                self.whist[i] = ti.cast(hist_new, ti.u8)
         fi = fi + fw + fb
         if keep != 0:
             self.f[i] = fi
@@ -1071,7 +1143,9 @@ class Engine:
             if ti.static(self.rotation):
                 self.tq[i] = ti_
         # semi-implicit Euler: velocity first, then position (f64), then spin
-        a = fi * (1.0 / mi)
+        a = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        if self._nonzero(fi):
+            a = fi * (1.0 / self.mass[i])
         if ti.static(self.tilted):
             a += ti.Vector([self.par[P_GX], self.par[P_GY], gz], dt=float)
         else:
@@ -1081,7 +1155,11 @@ class Engine:
         v = vi + a * dt
         self.v[i] = v
         x_new = xi + ti.cast(v, ti.f64) * ti.cast(dt, ti.f64)
-        self.x[i] = x_new
+        if p == 0:
+            self.x_old[i] = x_new
+        else:
+            self.x[i] = x_new
         self.nl.moved(i, x_new)
         if ti.static(self.rotation):
-            self.w[i] = wi + ti_ * self.inv_inertia[i] * dt
+            if self._nonzero(ti_):
+                self.w[i] = self.w[i] + ti_ * self.inv_inertia[i] * dt

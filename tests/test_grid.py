@@ -12,9 +12,9 @@ def brute_contacts(x, r):
     return {(i, j) for i, j in zip(*np.nonzero(touch))}
 
 
-def engine_contacts(eng, n):
-    """The listed pairs that touched at the start of the last step (the pairs the force passes evaluated)."""
-    x = eng.x_old.to_numpy()[:n]
+def engine_contacts(eng, n, x):
+    """The listed pairs that touched at positions x (the start of the last step: the pairs the force passes
+    evaluated)."""
     r = eng.radius.to_numpy()[:n]
     out = set()
     for i, j in eng.neighbour_pairs(n):
@@ -62,7 +62,7 @@ def test_contacts_equal_brute_force(ti_f64, seed, poly):
     eng.set_active_height(H + 0.01)
     eng.step(n, 1e-12, 1)      # bins and finds contacts; dt so small nothing moves
     want = brute_contacts(x, r)
-    got = engine_contacts(eng, n)
+    got = engine_contacts(eng, n, x)     # the step started from x
     assert len(want) > n        # a dense random packing: on average more than two contacts a grain
     assert eng.diagnostics(n)["neighbour_overflow"] == 0
     assert not (got ^ want), sorted(got ^ want)[:10]
