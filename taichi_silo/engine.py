@@ -10,8 +10,9 @@ Contract
   in the pair's slot (pass 1), then let each grain add the negated forces of the pairs it receives and the
   wall forces, and integrate with semi-implicit (symplectic) Euler: v += a dt, then x += v dt, then
   omega += alpha dt (pass 2).  No atomics: each grain sums its own forces, in ascending partner id, so every
-  run is reproducible and Newton's third law holds exactly.  Pass 2 reads the partners' positions from a
-  copy taken in pass 1 (``x_old``), so that it may move the grains it has finished.  A grain's total force,
+  run is reproducible and Newton's third law holds exactly.  The positions live in two buffers used
+  in turn (``x``, ``x_old``; ``_xr``): pass 2 writes the buffer the step did not read, so that it may move the
+  grains it has finished; ``x`` holds them between launches.  A grain's total force,
   torque, overlap ratio and wall forces (``f``, ``tq``, ``overlap``, ``base_fz``, ``wall_fz``) are stored at the
   last step of each launch only: between launches (where the host reads them) they are the last step's.
 - On the CPU each parallel loop costs a thread-pool round trip (50-120 us on these machines).  With several
@@ -148,7 +149,7 @@ class Engine:
         self.capacity = n
         npairs = model.pair_capacity
         self.x = ti.Vector.field(3, ti.f64, n)      # f64 in both precisions (module docstring)
-        self.x_old = ti.Vector.field(3, ti.f64, n)  # positions at the start of the step (pass 2 reads them)
+        self.x_old = ti.Vector.field(3, ti.f64, n)  # the positions' second buffer (_xr); scratch between launches
         self.v = ti.Vector.field(3, float, n)
         self.f = ti.Vector.field(3, float, n)
         self.radius = ti.field(float, n)

@@ -58,7 +58,7 @@ def test_list_is_every_pair_within_the_cutoff_and_survives_motion_below_half_the
     want = brute_contacts(y, r)
     assert len(want) > len(brute_contacts(x, r)) // 2 > 0
     assert want <= eng.neighbour_pairs(n)
-    got = engine_contacts(eng, n)
+    got = engine_contacts(eng, n, y)     # the step started from y
     assert not (got ^ want), sorted(got ^ want)[:10]
     # one grain beyond skin/2: rebuilt at the next step, and the new list is again exactly the brute force one
     y[7] += 0.51 * skin * u[7]
