@@ -872,20 +872,14 @@ class Engine:
                             for c in ti.static(range(3)):   # the law loads d from here, lanes in one vector
                                 self.lane_dv[t + 1, c, m] = d[c]
                             m += ti.select(touch, 1, 0)
-                            # a pair not touching gets zero force and forgets its history; its slots are stored
-                            # only if not zero already (the contact ended this step: rare, so the branch is
-                            # predictable; a touching pair's slots are stored by the read-back below)
-                            stale = self._nonzero(self.fpair[q])
+                            # stored whether touching or not (a touching pair's are overwritten by the read-back
+                            # below): storing only slots not already zero, behind a branch, measured 1.15-1.25x
+                            # slower on a settled 50k packing and no faster on a loose 1M cloud
+                            self.fpair[q] = zero
                             if ti.static(self.rotation):
-                                stale |= ti.bit_cast(self.rfac[q], self._bits) != 0
+                                self.rfac[q] = 0.0
                             if ti.static(self.grain_friction):
-                                stale |= self._nonzero(self.spring[q])
-                            if stale & (touch == 0):
-                                self.fpair[q] = zero
-                                if ti.static(self.rotation):
-                                    self.rfac[q] = 0.0
-                                if ti.static(self.grain_friction):
-                                    self.spring[q] = zero
+                                self.spring[q] = ti.select(touch, self.spring[q], zero)
                     if self.ncon[i] != m - m0:
                         self.ncon[i] = m - m0
                     if m > m0:      # the sums the read-back adds to (a grain with none: pass 2 starts from zero)
