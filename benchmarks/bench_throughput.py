@@ -3,7 +3,8 @@
 What it measures (docs/performance.md has the results and the exact commands):
   grain-steps/s   n * steps / seconds of a steady-state block (ours: after compile and a warm-up; LAMMPS: its
                   "Loop time" of the measured run block); ours f64 and f32 on ``--threads`` CPU threads,
-                  LAMMPS with 1 and 2 MPI ranks (the faster counts); ratio = ours / LAMMPS best.
+                  LAMMPS with 1 and 2 MPI ranks (``--ranks``; "RxT": R ranks of T OpenMP threads each, its
+                  OPENMP package's /omp styles; the fastest counts); ratio = ours / LAMMPS best.
   memory          peak resident memory (ru_maxrss) of the process that ran the case, each code in its own
                   subprocess; per grain = peak / n, and the marginal cost (peak(N2) - peak(N1)) / (N2 - N1)
                   in the summary.  LAMMPS: the largest of its MPI processes (1-rank run); its own estimate
@@ -160,8 +161,12 @@ def worker_ours(a) -> dict:
     from taichi_silo import runtime
     info = runtime.init(a.arch, a.precision, cpu_threads=a.threads)
     import taichi as ti
+    import taichi_silo.engine as engine_module
     from taichi_silo.engine import Engine
     from taichi_silo.model import Model
+    if a.kernel_steps:      # the GPU's step path (one launch a step, parallel rebuild) wherever this runs
+        engine_module.KERNEL_STEPS = True
+        engine_module.PARALLEL_BUILD = True
     from taichi_silo.scene import parse_scene
     t_init = time.perf_counter() - t0
     rss_init = rss_kb()
@@ -180,7 +185,7 @@ def worker_ours(a) -> dict:
     ti.sync()
     t_first = time.perf_counter() - t1
     out = dict(code="ours", n=n, packing=a.packing, precision=a.precision, arch=info.arch, threads=a.threads,
-               init_s=t_init, first_step_s=t_first, state=src)
+               init_s=t_init, first_step_s=t_first, state=src, kernel_steps=not eng.step_loops)
     if a.mode == "first":
         out["rss_kb"] = rss_kb()
         return out
@@ -295,7 +300,8 @@ def worker_lammps(a) -> dict:
     case = case_for(a.n, a.packing, a.steps)
     if a.mode == "check":
         case["steps"] = a.check_steps
-    r = L.run_lammps(case, ranks=a.ranks, workdir=lmp_workdir(Path(a.lmp_root), a.n))
+    ranks, omp = lammps_config(a.ranks)
+    r = L.run_lammps(case, ranks=ranks, omp_threads=omp, workdir=lmp_workdir(Path(a.lmp_root), a.n))
     import re
     m = re.findall(r"Per MPI rank memory allocation \(min/avg/max\) = ([0-9.]+) \| ([0-9.]+) \| ([0-9.]+)",
                    Path(r["log"]).read_text())
@@ -303,13 +309,32 @@ def worker_lammps(a) -> dict:
     # (the last such line: the measured block) times the loop time and the task count
     cpu = re.findall(r"([0-9.]+)% CPU use with (\d+) MPI tasks x (\d+) OpenMP", Path(r["log"]).read_text())
     cpu_s = r["loop_s"] * float(cpu[-1][0]) / 100 * int(cpu[-1][1]) * int(cpu[-1][2]) if cpu else None
-    out = dict(code="lammps", n=a.n, packing=a.packing, ranks=a.ranks, steps=r["steps"], loop_s=r["loop_s"],
+    out = dict(code="lammps", n=a.n, packing=a.packing, ranks=ranks, omp_threads=omp, steps=r["steps"],
+               loop_s=r["loop_s"],
                cpu_s=cpu_s, cpu_grain_steps_per_s=a.n * r["steps"] / cpu_s if cpu_s else None,
                grain_steps_per_s=r["grain_steps_per_s"], wall_s=r["wall_s"], base_force_N=r["base_force_N"],
                wall_force_N=r["wall_force_N"], weight_N=r["weight_N"], version=r["lammps_version"],
                rss_kb=rss_kb(resource.RUSAGE_CHILDREN), lammps_mem_mb_max=float(m[-1][2]) if m else None,
                command=r["command"])
     return out
+
+
+def lammps_config(spec) -> tuple[int, int]:
+    """"R" (R MPI ranks) or "RxT" (R ranks of T OpenMP threads) -> (R, T)."""
+    r, _, t = str(spec).partition("x")
+    try:
+        ranks, omp = int(r), int(t or 1)
+    except ValueError:
+        raise SystemExit(f"bench_throughput: --ranks: {spec!r} is not R or RxT (e.g. 2 or 1x2)") from None
+    if ranks < 1 or omp < 1:
+        raise SystemExit(f"bench_throughput: --ranks: {spec!r}: ranks and threads must be >= 1")
+    return ranks, omp
+
+
+def lammps_label(key: str) -> str:
+    """"lammps_r2" -> "2 ranks", "lammps_r1x2" -> "1 rank x 2 OpenMP threads"."""
+    r, t = lammps_config(key.replace("lammps_r", ""))
+    return f"{r} rank{'s' if r > 1 else ''}" + (f" x {t} OpenMP threads" if t > 1 else "")
 
 
 def spawn(args: list[str], env=None, timeout=1800) -> dict:
@@ -336,9 +361,13 @@ def main(argv=None):
     ap.add_argument("--n", default="2000,10000,50000", help="comma-separated grain counts (of SIZES)")
     ap.add_argument("--packings", default="loose,dense")
     ap.add_argument("--precisions", default="f64,f32")
-    ap.add_argument("--ranks", default="1,2", help="LAMMPS MPI ranks to try")
+    ap.add_argument("--ranks", default="1,2", help="LAMMPS configurations to try: R MPI ranks, or RxT "
+                    "(R ranks of T OpenMP threads, e.g. 1x2); the fastest counts")
     ap.add_argument("--threads", type=int, default=2, help="our CPU threads")
     ap.add_argument("--arch", default="cpu", choices=("cpu", "gpu"))
+    ap.add_argument("--kernel-steps", action="store_true",
+                    help="our engine on the GPU's step path (one launch a step, rebuild in parallel loops) even "
+                         "on the CPU: a dry run of benchmarks/gpu_check.sh")
     ap.add_argument("--steps", type=int, default=0, help="measured steps (default: by N, DEFAULT_STEPS)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="run the interleaved sequence this many times; each code's best run counts (all listed)")
@@ -354,7 +383,7 @@ def main(argv=None):
     # worker-only
     ap.add_argument("--packing", default="dense", help=argparse.SUPPRESS)
     ap.add_argument("--precision", default="f64", help=argparse.SUPPRESS)
-    ap.add_argument("--rank-count", type=int, default=1, help=argparse.SUPPRESS)
+    ap.add_argument("--rank-count", default="1", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
 
     if a.worker:
@@ -367,7 +396,9 @@ def main(argv=None):
     ns = [int(s) for s in a.n.split(",")]
     packings = a.packings.split(",")
     precs = a.precisions.split(",")
-    ranks = [int(r) for r in a.ranks.split(",")]
+    ranks = [r.strip() for r in a.ranks.split(",")]
+    for r in ranks:
+        lammps_config(r)
     lmp = not a.no_lammps
     # --no-lammps: a dense case still uses the LAMMPS-settled packing cached in --lmp-root, if there is one
     root = a.lmp_root
@@ -380,7 +411,8 @@ def main(argv=None):
         steps = a.steps or DEFAULT_STEPS.get(n, 20)
         for pk in packings:
             base = ["--n", str(n), "--packing", pk, "--steps", str(steps), "--lmp-root", root,
-                    "--threads", str(a.threads), "--arch", a.arch] + skin_arg
+                    "--threads", str(a.threads), "--arch", a.arch] + skin_arg + (
+                    ["--kernel-steps"] if a.kernel_steps else [])
             if lmp and pk == "dense":  # make sure the settled packing exists before anything is timed
                 initial_state(n, pk, Path(root))
             res = {}
@@ -498,7 +530,7 @@ def markdown(rows, precs, lmp) -> str:
     for r in rows:
         c = [f"{r['n']}", r["packing"]] + [f"{r[f'ours_{p}']:.3g}" for p in precs]
         if lmp:
-            c += [f"{r['lammps_best']:.3g} ({r['lammps_best_ranks'].replace('lammps_r', '')} rank)"]
+            c += [f"{r['lammps_best']:.3g} ({lammps_label(r['lammps_best_ranks'])})"]
             c += [fmt(r[f"ratio_{p}"]) for p in precs]
         c += [f"{r[f'ours_{p}_B_per_grain']:.0f}" for p in precs]
         if lmp:

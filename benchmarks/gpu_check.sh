@@ -2,19 +2,30 @@
 # Our side of the throughput benchmark on a GPU (runtime.init("gpu", ...)), N up to 2 million; prints the table.
 # No LAMMPS: "dense" is the stacked layers (unsettled) of lammps_ref.stacked_packing, "loose" the 30 % one.
 # Budget: under 5 minutes on one recent NVIDIA GPU (steps per N: DEFAULT_STEPS in bench_throughput.py).
-# UNTESTED: written on a machine without a GPU.  If Taichi finds no GPU it falls back to the CPU and says so
-# on stderr; this script then stops (the numbers would be CPU numbers).
+# Never yet run on a GPU (none was lent to the sessions that wrote it).  What is checked without one: the GPU's
+# step path itself (engine.KERNEL_STEPS: one launch a step, the rebuild in parallel loops, no lanes, no sort)
+# gives the CPU's pour bit for bit (tests/test_neighbours.py), and this script's pipeline runs end to end on
+# the CPU on that same path with GPU_CHECK_DRY=1 (docs/performance.md, tenth round).
+# If Taichi finds no GPU it falls back to the CPU and says so on stderr; this script then stops (the numbers
+# would be CPU numbers) unless GPU_CHECK_DRY=1.
 # The engine rebuilds its Verlet list only when a grain has moved skin/2 ([contact] neighbour_skin, default
-# 0.1 d); a rebuild bins grains and computes the half list's row offsets with serial loops (one GPU thread: slow
-# for N ~ 1e6 on a GPU, but only once per rebuild; the table's "steps per rebuild" says how often).  SKIN=0.3 bash benchmarks/gpu_check.sh tries
-# another skin (fewer rebuilds, longer lists).
+# 0.1 d); off the CPU a rebuild bins the grains and scans the counts in parallel loops (grid.py BlockScan); the
+# table's "steps per list rebuild" says how often.  SKIN=0.3 bash benchmarks/gpu_check.sh tries another skin
+# (fewer rebuilds, longer lists).
 # Usage: bash benchmarks/gpu_check.sh [N list, default 10000,200000,1000000,2000000] [python]
+#        GPU_CHECK_DRY=1 bash benchmarks/gpu_check.sh 2000,10000     (the same pipeline on the CPU)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 NS="${1:-10000,200000,1000000,2000000}"
 PY="${2:-${PYTHON:-.venv/bin/python}}"
 [ -x "$PY" ] || PY=python3
-if "$PY" - <<'PYEOF'
+ARCH=gpu
+EXTRA=()
+if [ "${GPU_CHECK_DRY:-0}" = 1 ]; then
+    ARCH=cpu
+    EXTRA=(--kernel-steps)
+    echo "gpu_check: dry run on the CPU (GPU_CHECK_DRY=1): the GPU's step path, CPU numbers" >&2
+elif "$PY" - <<'PYEOF'
 import sys
 from taichi_silo import runtime
 info = runtime.init("gpu", "f32")
@@ -29,6 +40,7 @@ OUT="${TMPDIR:-/tmp}/taichi_silo_gpu_check"
 mkdir -p "$OUT"
 SKIN_ARG=()
 [ -n "${SKIN:-}" ] && SKIN_ARG=(--skin "$SKIN")
-timeout 280 "$PY" benchmarks/bench_throughput.py --arch gpu --no-lammps --n "$NS" --packings dense,loose \
-    --precisions f32,f64 ${SKIN_ARG[@]+"${SKIN_ARG[@]}"} --json "$OUT/gpu.json" --markdown "$OUT/gpu_table.md"
+timeout 280 "$PY" benchmarks/bench_throughput.py --arch "$ARCH" --no-lammps --n "$NS" --packings dense,loose \
+    --precisions f32,f64 ${SKIN_ARG[@]+"${SKIN_ARG[@]}"} ${EXTRA[@]+"${EXTRA[@]}"} \
+    --json "$OUT/gpu.json" --markdown "$OUT/gpu_table.md"
 echo "results: $OUT/gpu.json, $OUT/gpu_table.md"

@@ -26,7 +26,8 @@ for f in files:
         if r["code"] == "ours":
             label = f"ours {r['precision']} ({r['threads']} thr), {pk}" + ("" if lmp or pk == "loose" else " lattice")
         else:
-            label = f"LAMMPS {r['ranks']} rank, {pk}"
+            omp = r.get("omp_threads", 1)
+            label = f"LAMMPS {r['ranks']} rank" + (f" x {omp} OpenMP" if omp > 1 else "") + f", {pk}"
         if r.get(key):
             series[label][r["n"]] = max(series[label].get(r["n"], 0.0), r[key])
 fig, ax = plt.subplots(figsize=(7, 4.5))

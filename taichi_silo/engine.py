@@ -100,6 +100,10 @@ SORT_FROM = 4096
 H_WALL = 1 | 4              # whist bits (_gather_one): the wall's spring and rolling angle may be non-zero
 H_BASE = 2 | 8              # the same for the base
 PARALLEL_BUILD = None       # None: list rebuild's binning and scans in parallel loops off the CPU only
+# None: one launch a step (_step: parallel loops, no lanes, no spatial sort, no serial loops) off the CPU only, the
+# CPU running many steps a launch (_steps_serial, _steps_team); True: the CPU too, so that tests run the GPU's
+# step path on the CPU (tests/test_neighbours.py)
+KERNEL_STEPS = None
 SORT_EVERY = 1000
 LANE_CAP = 1024             # contacts listed per block of grains (thread scratch of _pairs_lanes)
 LANE_WEIGHT = 3             # a contact's cost in the lane loop, in listed pairs (_cut_pass1)
@@ -140,8 +144,11 @@ class Engine:
         self.drag = fx.air_drag > 0
         self.tilted = tuple(model.gravity_dir) != (0.0, 0.0, -1.0)
         self.sensors = bool(sensors)
-        # pass 1 in lanes (_pair_lanes): on the CPU, for the linear law without rolling resistance
-        self.lanes = LANES > 0 and ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) and not self.rolling
+        on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        # many steps a launch: on the CPU unless KERNEL_STEPS (the GPU's path) says otherwise
+        self.step_loops = on_cpu if KERNEL_STEPS is None else (on_cpu and not KERNEL_STEPS)
+        # pass 1 in lanes (_pair_lanes): in the CPU's step loops, for the linear law without rolling resistance
+        self.lanes = LANES > 0 and self.step_loops and not self.rolling
         # frozen per engine: lanes of the serial loop and of the team loop, scratch size, the split's weight
         self.nlanes, self.team_lanes = max(LANES, 1), max(TEAM_LANES if LANES > 0 else 1, 1)
         self.lane_cap, self.lane_weight = LANE_CAP, LANE_WEIGHT
@@ -192,7 +199,6 @@ class Engine:
         self.sums = ti.field(ti.f64, 4)
         self.pos64 = ti.field(ti.f64, 3)           # tube radius, base z, tube top: compared with x in f64
         cfg = ti.lang.impl.current_cfg()
-        on_cpu = cfg.arch in (ti.x64, ti.arm64)
         self.on_cpu = on_cpu
         self._bits = ti.i64 if cfg.default_fp == ti.f64 else ti.i32     # a float's bits (_forget)
         # binning and scans in parallel loops off the CPU (a serial loop on a GPU is one thread); PARALLEL_BUILD
@@ -206,7 +212,7 @@ class Engine:
         self._list_n = -1            # active count of the last step (a new count forces a list rebuild)
         self._need = True            # host side: rebuild the list before the next step
         # CPU: below this many active grains the loops run serially on the calling thread (module docstring)
-        self.serial_below = (0 if not on_cpu else
+        self.serial_below = (0 if not self.step_loops else
                              (1 << 30) if cfg.cpu_max_num_threads <= 1 else SERIAL_BELOW)
         self.threads = int(cfg.cpu_max_num_threads) if on_cpu else 1
         if self.lanes:      # per CPU thread: each lane's results of a chunk (_pair_lanes)
@@ -227,7 +233,7 @@ class Engine:
         self.sort_count = ti.field(ti.i32, 2 * self.grid.cell_count_total + 1)   # bins of _sort, + 1
         # the sort's counting sort is serial: one thread on a GPU, every SORT_EVERY steps; off there until a
         # parallel one is built and measured (no GPU was lent to measure either)
-        self.sort_from = SORT_FROM if on_cpu else 1 << 30
+        self.sort_from = SORT_FROM if self.step_loops else 1 << 30
         self.sort_every = SORT_EVERY
         self._sorted_n = 0          # slots below this may hold other grains than their own (0: identity)
         self._sorted_at = 0         # steps_done at the last sort
@@ -324,7 +330,7 @@ class Engine:
             self._need = True
             self._list_n = n_active
         serial = n_active < self.serial_below
-        if serial and self.on_cpu:      # many steps per launch, up to the next rebuild (_steps_serial)
+        if serial and self.step_loops:      # many steps per launch, up to the next rebuild (_steps_serial)
             left = steps
             while left > 0:
                 if self._need:
@@ -332,7 +338,7 @@ class Engine:
                 r = self._steps_serial(n_active, dt, left)
                 left -= r >> 1
                 self._need = (r & 1) != 0
-        elif self.on_cpu:               # one parallel loop for many steps (_steps_team)
+        elif self.step_loops:               # one parallel loop for many steps (_steps_team)
             left = steps
             while left > 0:
                 if self._need:

@@ -220,6 +220,32 @@ def test_parallel_binning_and_scans_give_the_same_pour(ti_f64, monkeypatch):
     assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
 
 
+def test_the_gpus_step_path_gives_the_cpus_pour(ti_f64, monkeypatch):
+    """Off the CPU every step is one launch of parallel loops (Engine._step: the scalar pass 1, no lanes, no
+    serial or team step loop, no spatial sort) after a rebuild in parallel loops.  Run that path here on the CPU
+    (engine.KERNEL_STEPS, PARALLEL_BUILD) against the CPU's own (the team loop with lanes, 1,200 grains on the
+    threads of the CPU backend): the same arithmetic in the same order, so bitwise the same pour."""
+    import taichi_silo.engine as E
+    monkeypatch.setattr(E, "PARALLEL_BUILD", True)
+    monkeypatch.setattr(E, "KERNEL_STEPS", True)
+    n = 1200
+    _, a, steps = pour(0.1, 1500, n=n)
+    monkeypatch.setattr(E, "PARALLEL_BUILD", None)
+    monkeypatch.setattr(E, "KERNEL_STEPS", None)
+    _, b, _ = pour(0.1, 1500, n=n)
+    assert not a.step_loops and not a.lanes and a.grid.parallel
+    assert b.step_loops and b.lanes and not b.grid.parallel and n >= b.serial_below
+    a.step(n, 1e-5, steps)
+    b.step(n, 1e-5, steps)
+    assert a.neighbour_stats()["neighbour_rebuilds"] > 3 and a.diagnostics(n)["max_overlap_ratio"] > 0.001
+    assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
+    assert np.array_equal(a.velocities(n), b.velocities(n))
+    sa, sb = a.pair_history(n), b.pair_history(n)
+    assert sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)
+    fa, fb = a.wall_forces(n), b.wall_forces(n)
+    assert fa == fb and fa[0] > 0.0
+
+
 def test_block_scan_is_the_exclusive_prefix_sum(ti_f64):
     """BlockScan over several blocks (and a partial last one) against numpy's cumulative sum."""
     import taichi as ti
