@@ -104,9 +104,18 @@ PARALLEL_BUILD = None       # None: list rebuild's binning and scans in parallel
 # CPU running many steps a launch (_steps_serial, _steps_team); True: the CPU too, so that tests run the GPU's
 # step path on the CPU (tests/test_neighbours.py)
 KERNEL_STEPS = None
+# team loop: a thread that has finished its range of a pass takes the next, 1 / TEAM_GUIDE of the grains not yet
+# taken (at least TEAM_CHUNK_MIN), so that no thread waits long at the barrier after it whatever the grains'
+# contacts or the machine's load (_take; a static split measured 3-5 % slower on the settled 50k packing)
+TEAM_GUIDE = 4
+TEAM_CHUNK_MIN = 64
+T_BAR, T_DONE, T_TIMEOUT = 0, 1, 2      # slots of the team field
+T_CHUNK1, T_CHUNK2 = 8, 16              # slots of the taken field: a cache line each, padding around them
+# one thread: both passes of a step over chunks of this many grains in turn (_fused: 1.04-1.05x on the settled
+# 50k packing, the data of a chunk still in cache for pass 2)
+FUSE_CHUNK = 2048
 SORT_EVERY = 1000
 LANE_CAP = 1024             # contacts listed per block of grains (thread scratch of _pairs_lanes)
-LANE_WEIGHT = 3             # a contact's cost in the lane loop, in listed pairs (_cut_pass1)
 LANES = 4                   # contacts per chunk of the CPU lane loop of pass 1 (_pairs_lanes); 0: the scalar loop
 TEAM_LANES = 8              # the same in the team loop (several threads): 1.1-1.16x faster there than 4, 0.95x on one
                             # thread, and twice the compile time (13.5 s against 6.8 s for the team kernel, cold)
@@ -151,7 +160,7 @@ class Engine:
         self.lanes = LANES > 0 and self.step_loops and not self.rolling
         # frozen per engine: lanes of the serial loop and of the team loop, scratch size, the split's weight
         self.nlanes, self.team_lanes = max(LANES, 1), max(TEAM_LANES if LANES > 0 else 1, 1)
-        self.lane_cap, self.lane_weight = LANE_CAP, LANE_WEIGHT
+        self.lane_cap = LANE_CAP
         n = model.capacity
         self.capacity = n
         npairs = model.pair_capacity
@@ -225,8 +234,8 @@ class Engine:
             self.ncon = ti.field(ti.i32, n)              # contacts each grain owned in its last pass 1
             if self.rotation:   # per pair: -r_j / |d| of the partner's torque, so that pass 2 takes no root
                 self.rfac = ti.field(float, npairs)
-            self.cut = ti.field(ti.i32, self.threads + 1)   # pass 1 ranges of the team loop (_cut_pass1)
         self.team = ti.field(ti.i32, 4)     # barrier count, steps done, barrier timeout (_steps_team)
+        self.taken = ti.field(ti.i64, 24)   # grains taken so far in each pass of a team step (_take)
         # spatial sort (SORT_FROM): slot k holds grain ident[k]; perm[k] = the slot it came from at the last sort
         self.ident = ti.field(ti.i32, n)
         self.perm = ti.field(ti.i32, n)
@@ -581,25 +590,21 @@ class Engine:
 
     @ti.kernel
     def _steps_team(self, n: ti.i32, dt: float, count: ti.i32) -> ti.i32:
-        """Up to ``count`` steps in one parallel loop: one block per CPU thread, each advancing its share of the
-        grains (a contiguous id range) through pass 1, a barrier, pass 2, a barrier, and so on, until the step
-        that makes a list rebuild due (every block reads the flag after the barrier: they stop together).  The
-        same per-grain arithmetic as ``_step``: the same bits.  Returns 4 x steps done + 2 (a barrier timed
+        """Up to ``count`` steps in one parallel loop: one block per CPU thread, each taking ranges of grains
+        (``_take``: contiguous, smaller as fewer are left) through pass 1 until none is left, a barrier, pass 2
+        likewise, a barrier, and so on, until the step that makes a list rebuild due (every block reads the flag
+        after the barrier: they stop together).  Which thread steps a grain never changes its arithmetic: the
+        same per-grain arithmetic as ``_step``, the same bits.  Returns 4 x steps done + 2 (a barrier timed
         out) + 1 (a rebuild is due)."""
-        for c in range(4):
+        for c in ti.static((T_BAR, T_DONE, T_TIMEOUT)):
             self.team[c] = 0
-        if ti.static(self.lanes):
-            self._cut_pass1(n)
+        for c in ti.static((T_CHUNK1, T_CHUNK2)):
+            self.taken[c] = ti.i64(0)
         for k in range(self.threads * CPU_BLOCK):
             if k % CPU_BLOCK == 0:
                 t = k // CPU_BLOCK
                 lo = t * n // self.threads
                 hi = (t + 1) * n // self.threads
-                lo1 = lo
-                hi1 = hi
-                if ti.static(self.lanes):
-                    lo1 = self.cut[t]
-                    hi1 = self.cut[t + 1]
                 kna = self.par[P_KNA]
                 knb = self.par[P_KNB]
                 big_r = self.pos64[0]
@@ -609,64 +614,87 @@ class Engine:
                 done = 0
                 go = 1
                 while go == 1 and done < count:
-                    if ti.static(self.lanes):
-                        # one copy per thread with its scratch row a constant: with a run-time row LLVM's SLP
-                        # vectorizer does not see the scratch stores as consecutive (measured: scalar code)
-                        self._pairs_lanes(lo1, hi1, dt, kna, knb, t, self.team_lanes, done % 2)
-                    else:
-                        for i in range(lo, hi):
-                            self._pair_one(i, dt, kna, knb, done % 2)
+                    # pass 1, range by range: a thread slowed down (more contacts in its grains, or the machine's
+                    # other load) takes fewer grains
+                    g0, g1 = self._take(T_CHUNK1, t, n)
+                    while g0 < g1:
+                        if ti.static(self.lanes):
+                            # one copy per thread with its scratch row a constant: with a run-time row LLVM's
+                            # SLP vectorizer does not see the scratch stores as consecutive (measured: scalar)
+                            self._pairs_lanes(g0, g1, dt, kna, knb, t, self.team_lanes, done % 2)
+                        else:
+                            for i in range(g0, g1):
+                                self._pair_one(i, dt, kna, knb, done % 2)
+                        g0, g1 = self._take(T_CHUNK1, t, n)
                     target += self.threads
                     self._barrier(target)
+                    if t == 0:      # nobody takes a pass-1 range again before the next barrier
+                        ti.atomic_and(self.taken[T_CHUNK1], ti.i64(0))
                     keep = ti.select(done == count - 1, 1, 0)     # the launch's last step (see _gather_one)
-                    for i in range(lo, hi):
-                        self._gather_one(i, dt, big_r, z_base, gz, keep, done % 2)
+                    g0, g1 = self._take(T_CHUNK2, t, n)
+                    while g0 < g1:
+                        for i in range(g0, g1):
+                            self._gather_one(i, dt, big_r, z_base, gz, keep, done % 2)
+                        g0, g1 = self._take(T_CHUNK2, t, n)
                     target += self.threads
                     self._barrier(target)
+                    if t == 0:
+                        ti.atomic_and(self.taken[T_CHUNK2], ti.i64(0))
                     done += 1
-                    if self.nl.state[S_NEED] != 0 or self.team[2] != 0:
+                    if self.nl.state[S_NEED] != 0 or self.team[T_TIMEOUT] != 0:
                         go = 0
                 if done % 2 == 1:       # the positions are in x_old: back to x (this block's grains; see _xr)
                     for i in range(lo, hi):
                         self.x[i] = self.x_old[i]
                 if t == 0:
-                    self.team[1] = done
-        return self.team[1] * 4 + self.team[2] * 2 + self.nl.state[S_NEED]
+                    self.team[T_DONE] = done
+        return self.team[T_DONE] * 4 + self.team[T_TIMEOUT] * 2 + self.nl.state[S_NEED]
 
     @ti.func
-    def _cut_pass1(self, n):
-        """Split pass 1 into one contiguous range of grains per thread of about equal work (serial, once a
-        launch): in the lane loop a grain's cost follows its contacts more than its listed pairs (the bottom of
-        a settled column, with more contacts a grain, took 60 % of the time in the first half of the ids).  The
-        weights are last step's counts (``ncon``); the split changes which thread does a grain, never its
-        arithmetic: the same bits."""
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            total = ti.i64(0)
-            for i in range(n):
-                total += 1 + self.nl.own_cnt[i] + self.lane_weight * self.ncon[i]
-            acc = ti.i64(0)
-            t = 1
-            self.cut[0] = 0
-            for i in range(n):
-                acc += 1 + self.nl.own_cnt[i] + self.lane_weight * self.ncon[i]
-                while t < self.threads and acc * self.threads >= t * total:
-                    self.cut[t] = i + 1
-                    t += 1
-            while t <= self.threads:
-                self.cut[t] = n
-                t += 1
+    def _take(self, slot, t, n):
+        """The next range of grains g0..g1-1 for thread t in this pass (empty when none is left), from the grains
+        taken so far (``taken[slot]``, zero at the pass's start): a quarter of what is left, at least
+        TEAM_CHUNK_MIN.  Two threads: thread 0 takes from the front of the id range, thread 1 from the back, the
+        two counts in one word (one atomic add sees both, so a range is cut back to what the other has not
+        taken): each keeps to its end, where its cache holds the grains of the pass before, and they meet where
+        the work is split evenly.  More threads: in turn from the front."""
+        left = n - self._front(self.taken[slot]) - self._back(self.taken[slot])
+        size = ti.max(TEAM_CHUNK_MIN, left // TEAM_GUIDE)
+        g0 = 0
+        g1 = 0
+        if ti.static(self.threads == 2):
+            old = ti.atomic_add(self.taken[slot], ti.select(t == 0, ti.i64(size), ti.i64(size) << 32))
+            f = self._front(old)
+            b = self._back(old)
+            if t == 0:
+                g0 = f
+                g1 = ti.min(f + size, n - b)
+            else:
+                g0 = ti.max(n - b - size, f)
+                g1 = n - b
+        else:
+            g0 = ti.cast(ti.atomic_add(self.taken[slot], ti.i64(size)), ti.i32)
+            g1 = ti.min(g0 + size, n)
+        return g0, ti.max(g0, g1)
+
+    @ti.func
+    def _front(self, w):
+        return ti.cast(w & ti.i64(0xFFFFFFFF), ti.i32)
+
+    @ti.func
+    def _back(self, w):
+        return ti.cast(w >> 32, ti.i32)
 
     @ti.func
     def _barrier(self, target):
         """Wait until every block has arrived ``target / threads`` times (atomics: sequentially consistent, so
         the stores of the pass before are visible to every block after it)."""
-        ti.atomic_add(self.team[0], 1)
+        ti.atomic_add(self.team[T_BAR], 1)
         polls = 0
-        while ti.atomic_add(self.team[0], 0) < target and polls < SPIN_MAX:
+        while ti.atomic_add(self.team[T_BAR], 0) < target and polls < SPIN_MAX:
             polls += 1
         if polls >= SPIN_MAX:
-            self.team[2] = 1
+            self.team[T_TIMEOUT] = 1
 
     @ti.kernel
     def _steps_serial(self, n: ti.i32, dt: float, count: ti.i32) -> ti.i32:
@@ -678,14 +706,38 @@ class Engine:
         ti.loop_config(serialize=True)
         for _ in range(1):
             while done < count and need == 0:
-                self._pairs(n, dt, True, done % 2)
-                self._gather_integrate(n, dt, True, ti.select(done == count - 1, 1, 0), done % 2)
+                self._fused(n, dt, ti.select(done == count - 1, 1, 0), done % 2)
                 done += 1
                 need = self.nl.state[S_NEED]
             if done % 2 == 1:        # the positions are in x_old: back to x (see _xr)
                 for i in range(n):
                     self.x[i] = self.x_old[i]
         return done * 2 + need
+
+    @ti.func
+    def _fused(self, n, dt, keep, p):
+        """One step on the calling thread, both passes chunk by chunk: pass 1 of grains c .. c + FUSE_CHUNK - 1,
+        then pass 2 of the same grains while their data are in cache (two sweeps over every grain's data before:
+        at 1M loose grains the step is limited by memory traffic).  Valid in this order because a grain receives
+        only pairs owned by lower ids (their pass 1 is done: this chunk or an earlier one), and pass 1 reads the
+        velocity, spin and position of higher ids only (not yet moved; pass 2 writes the other position buffer).
+        The same arithmetic in the same order per grain as ``_pairs`` then ``_gather_integrate``: the same bits."""
+        kna = self.par[P_KNA]
+        knb = self.par[P_KNB]
+        big_r = self.pos64[0]
+        z_base = self.pos64[1]
+        gz = self.par[P_GZ]
+        c = 0
+        while c < n:
+            e = ti.min(c + FUSE_CHUNK, n)
+            if ti.static(self.lanes):
+                self._pairs_lanes(c, e, dt, kna, knb, 0, self.nlanes, p)
+            else:
+                for i in range(c, e):
+                    self._pair_one(i, dt, kna, knb, p)
+            for i in range(c, e):
+                self._gather_one(i, dt, big_r, z_base, gz, keep, p)
+            c = e
 
     @ti.func
     def _law(self, nrm, delta, v_c, m_eff, r_eff, k_n, pair: ti.template(), s_old, dt, friction: ti.template()):
