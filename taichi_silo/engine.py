@@ -62,6 +62,8 @@ attraction cap, background drag, a tilted gravity (tests) and the wall-force sen
 generates no code and allocates no field.
 """
 
+import os
+
 import numpy as np
 import taichi as ti
 
@@ -109,6 +111,7 @@ KERNEL_STEPS = None
 # contacts or the machine's load (_take; a static split measured 3-5 % slower on the settled 50k packing)
 TEAM_GUIDE = 4
 TEAM_CHUNK_MIN = 64
+TAKE_ENDS = True            # two threads take their ranges from the two ends of the id range (False: tests)
 T_BAR, T_DONE, T_TIMEOUT = 0, 1, 2      # slots of the team field
 T_CHUNK1, T_CHUNK2 = 8, 16              # slots of the taken field: a cache line each, padding around them
 # one thread: both passes of a step over chunks of this many grains in turn (_fused: 1.04-1.05x on the settled
@@ -161,6 +164,7 @@ class Engine:
         # frozen per engine: lanes of the serial loop and of the team loop, scratch size, the split's weight
         self.nlanes, self.team_lanes = max(LANES, 1), max(TEAM_LANES if LANES > 0 else 1, 1)
         self.lane_cap = LANE_CAP
+        self.take_ends = TAKE_ENDS
         n = model.capacity
         self.capacity = n
         npairs = model.pair_capacity
@@ -222,8 +226,10 @@ class Engine:
         self._need = True            # host side: rebuild the list before the next step
         # CPU: below this many active grains the loops run serially on the calling thread (module docstring)
         self.serial_below = (0 if not self.step_loops else
-                             (1 << 30) if cfg.cpu_max_num_threads <= 1 else SERIAL_BELOW)
-        self.threads = int(cfg.cpu_max_num_threads) if on_cpu else 1
+                             (1 << 30) if min(cfg.cpu_max_num_threads, os.cpu_count() or 1) <= 1 else SERIAL_BELOW)
+        # Taichi's CPU pool runs at most one worker a logical CPU (std::thread::hardware_concurrency): the team
+        # loop's blocks must all run at once (runtime.init caps the threads there too)
+        self.threads = min(int(cfg.cpu_max_num_threads), os.cpu_count() or 1) if on_cpu else 1
         if self.lanes:      # per CPU thread: each lane's results of a chunk (_pair_lanes)
             # thread t's rows are 2t + 1 (buf) and t + 1 (q, i): rows between and around them are padding, so that
             # no cache line is written by two threads or shared with another field (the barrier counter)
@@ -662,7 +668,7 @@ class Engine:
         size = ti.max(TEAM_CHUNK_MIN, left // TEAM_GUIDE)
         g0 = 0
         g1 = 0
-        if ti.static(self.threads == 2):
+        if ti.static(self.threads == 2 and self.take_ends):
             old = ti.atomic_add(self.taken[slot], ti.select(t == 0, ti.i64(size), ti.i64(size) << 32))
             f = self._front(old)
             b = self._back(old)

@@ -94,6 +94,13 @@ def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: 
     explicit = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0"))
     want_gpu = arch == "gpu" and gpu_available()
     threads = explicit or (default_threads() if not want_gpu else (os.cpu_count() or 1))
+    cores = os.cpu_count() or 1
+    if threads > cores and not want_gpu:
+        # Taichi's CPU thread pool runs at most one worker a logical CPU; the step loop's threads wait for each
+        # other, so more threads than workers would wait for a thread that never starts (engine.py _steps_team)
+        print(f"taichi_silo: {threads} CPU threads asked for, {cores} cores: running {cores} (the step loop needs "
+              f"all its threads running at once)", file=sys.stderr)
+        threads = cores
     ti_arch = ti.gpu if want_gpu else ti.cpu
     if not want_gpu:
         kwargs["cpu_max_num_threads"] = threads

@@ -5,7 +5,9 @@ pair and the same order of every sum, hence the same bits.
 
 - A polydisperse frictional column with rotation (the lane loop's effects), ids in random order, poured for
   8,000 steps with the lane loop and with the scalar loop: positions, velocities, spins and every pair's
-  tangential spring bitwise equal, on two threads (the team loop, pass 1 split by work) and on one.
+  tangential spring bitwise equal, on two threads (the team loop: threads take ranges of grains as they
+  come free) and on one.  On three threads (more than this machine's cores: the team loop's general way of
+  taking ranges, one counter for all) the team loop gives the one-thread loop's bits.
 - Hertz-Mindlin with a tiny scratch (8 contacts a block): blocks end mid-column and rows longer than half the
   scratch take the scalar path inside the lane loop; still the same bits.
 - Where the lane loop does not apply (rolling resistance) the engine says so and uses the scalar loop.
@@ -80,3 +82,39 @@ def test_rolling_resistance_takes_the_scalar_loop(ti_f64):
     scene = parse_scene(t.replace("[effects]\n", "[effects]\nrolling_resistance = true\n"), "roll.toml")
     assert not Engine(Model.from_scene(scene, 1)).lanes
     assert Engine(Model.from_scene(parse_scene(make_scene(n=50, D=0.03, H=0.1).text, "plain.toml"), 1)).lanes
+
+
+
+@pytest.mark.parametrize("ends", [True, False], ids=["two-ends", "one-counter"])
+def test_team_loop_gives_the_one_thread_bits_however_threads_take_grains(ti_f64, monkeypatch, ends):
+    """The team loop's threads take ranges of grains as they come free (``_take``): two threads from the two
+    ends of the id range, more threads in turn from one counter (forced here on two threads, this machine's
+    cores): which thread steps a grain changes no bit of the one-thread loop's pour."""
+    import taichi_silo.engine as E
+    monkeypatch.setattr(E, "TAKE_ENDS", ends)
+    a = pour(monkeypatch, 4, serial=False)
+    b = pour(monkeypatch, 4, serial=True)
+    assert a.threads == 2 and a.serial_below == 0 and a.take_ends == ends
+    n = 400
+    for get in ("positions", "velocities", "spins", "forces"):
+        assert np.array_equal(getattr(a, get)(n), getattr(b, get)(n)), get
+    ha, hb = a.pair_history(n, "spring"), b.pair_history(n, "spring")
+    assert len(hb) > 300 and ha.keys() == hb.keys() and all(np.array_equal(ha[k], hb[k]) for k in hb)
+
+
+def test_more_threads_than_cores_are_capped_with_a_note(capsys):
+    """Taichi's CPU pool runs at most one worker a core, and the team loop's threads wait for each other: a
+    thread more than the cores would never start and its partners would wait for it until the barrier's
+    timeout.  runtime.init runs as many threads as there are cores and says so; the engine never plans more."""
+    import os
+    from taichi_silo import runtime
+    cores = os.cpu_count() or 1
+    try:
+        info = runtime.init("cpu", "f64", cpu_threads=cores + 1)
+        assert info.cpu_threads == cores
+        err = capsys.readouterr().err
+        assert f"{cores + 1} CPU threads asked for, {cores} cores: running {cores}" in err
+        a = pour(pytest.MonkeyPatch(), 4, serial=False, steps=300)
+        assert a.threads == cores
+    finally:
+        runtime.init("cpu", "f64")
