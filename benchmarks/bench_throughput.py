@@ -6,8 +6,8 @@ What it measures (docs/performance.md has the results and the exact commands):
                   LAMMPS with 1 and 2 MPI ranks (``--ranks``; "RxT": R ranks of T OpenMP threads each, its
                   OPENMP package's /omp styles; the fastest counts); ratio = ours / LAMMPS best.
   memory          peak resident memory (ru_maxrss) of the process that ran the case, each code in its own
-                  subprocess; per grain = peak / n, and the marginal cost (peak(N2) - peak(N1)) / (N2 - N1)
-                  in the summary.  LAMMPS: the largest of its MPI processes (1-rank run); its own estimate
+                  subprocess, the smallest of the repeats (a run that compiled kernels peaks higher); per grain =
+                  peak / n, and the marginal cost (peak(N2) - peak(N1)) / (N2 - N1) under the table.  LAMMPS: the largest of its MPI processes (1-rank run); its own estimate
                   ("Per MPI rank memory allocation") is reported too.
   first step      (``--first-step``) seconds from Engine(model) to the end of the first step, with an empty
                   offline cache (TI_OFFLINE_CACHE_FILE_PATH = a new temp dir: "cold") and again with the
@@ -424,6 +424,7 @@ def main(argv=None):
                 if k < len(precs):
                     seq.append(("ours", precs[k]))
             every = {}       # key -> grain-steps/s of each repeat
+            rss_min = {}     # key -> the smallest peak RSS of the repeats [kB]
             for code, arg in seq * a.repeat:
                 if code == "lammps":
                     r = spawn(["lammps"] + base + ["--rank-count", str(arg)])
@@ -432,6 +433,9 @@ def main(argv=None):
                     r = spawn(["ours"] + base + ["--precision", arg])
                     key = f"ours_{arg}"
                 every.setdefault(key, []).append(r["grain_steps_per_s"])
+                # the smallest peak of the repeats: the first run of a new engine at a new N compiles its kernels
+                # (field shapes are compiled in), and the LLVM compiler's memory adds to that run's peak
+                rss_min[key] = min(rss_min.get(key, r["rss_kb"]), r["rss_kb"])
                 if key not in res or r["grain_steps_per_s"] > res[key]["grain_steps_per_s"]:
                     res[key] = r     # the best of the repeats: the run least disturbed by the machine
                 runs.append(r)
@@ -451,7 +455,8 @@ def main(argv=None):
                 if o.get("rebuilds"):
                     row[f"ours_{p}_steps_per_rebuild"] = o["steps"] / o["rebuilds"]
                     row[f"ours_{p}_listed_per_grain"] = o["list_per_grain"]
-                row[f"ours_{p}_B_per_grain"] = o["rss_kb"] * 1024 / n
+                row[f"ours_{p}_B_per_grain"] = rss_min[f"ours_{p}"] * 1024 / n
+                row[f"ours_{p}_rss_min_kb"] = rss_min[f"ours_{p}"]
                 row[f"ours_{p}_marginal_B_per_grain"] = (o["rss_kb"] - o["rss_init_kb"]) * 1024 / n
                 row[f"ratio_{p}"] = o["grain_steps_per_s"] / best if best else None
                 row[f"ours_{p}_cpu"] = o.get("cpu_grain_steps_per_s")
@@ -462,7 +467,8 @@ def main(argv=None):
                     row[f"lammps_r{r_}"] = res[f"lammps_r{r_}"]["grain_steps_per_s"]
                     row[f"lammps_r{r_}_cpu"] = res[f"lammps_r{r_}"].get("cpu_grain_steps_per_s")
             if lmp and "lammps_r1" in res:
-                row["lammps_B_per_grain"] = res["lammps_r1"]["rss_kb"] * 1024 / n
+                row["lammps_B_per_grain"] = rss_min["lammps_r1"] * 1024 / n
+                row["lammps_rss_min_kb"] = rss_min["lammps_r1"]
                 row["lammps_own_estimate_B_per_grain"] = (res["lammps_r1"]["lammps_mem_mb_max"] or 0) * 2 ** 20 / n
             rows.append(row)
     extra = {}
@@ -552,6 +558,16 @@ def markdown(rows, precs, lmp) -> str:
         if lmp:
             c += [fmt(r.get("lammps_r1_cpu"), None)] + [fmt(r.get(f"cpu_ratio_{p}")) for p in precs]
         out.append("| " + " | ".join(c) + " |")
+    # memory a grain more: (peak(N2) - peak(N1)) / (N2 - N1) between successive sizes of a packing
+    marg = []
+    for p in precs:
+        for pk in dict.fromkeys(r["packing"] for r in rows):
+            rs = sorted((r for r in rows if r["packing"] == pk and f"ours_{p}_rss_min_kb" in r), key=lambda r: r["n"])
+            for r1, r2 in zip(rs, rs[1:]):
+                b = (r2[f"ours_{p}_rss_min_kb"] - r1[f"ours_{p}_rss_min_kb"]) * 1024 / (r2["n"] - r1["n"])
+                marg.append(f"- ours {p} {pk}, {r1['n']} -> {r2['n']}: {b:.0f} B a grain")
+    if marg:
+        out += ["", "Memory a grain more (smallest peak RSS of the repeats, between successive N):", ""] + marg
     return "\n".join(out)
 
 
