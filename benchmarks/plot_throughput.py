@@ -30,7 +30,7 @@ for f in files:
             label = f"LAMMPS {r['ranks']} rank" + (f" x {omp} OpenMP" if omp > 1 else "") + f", {pk}"
         if r.get(key):
             series[label][r["n"]] = max(series[label].get(r["n"], 0.0), r[key])
-fig, ax = plt.subplots(figsize=(7, 4.5))
+fig, ax = plt.subplots(figsize=(9.5, 4.5))
 for label in sorted(series):
     pts = sorted(series[label].items())
     ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if "LAMMPS" in label else "s--", label=label)
@@ -38,6 +38,6 @@ ax.set_xscale("log"); ax.set_yscale("log")
 ax.set_xlabel("grains N"); ax.set_ylabel("grain-steps per CPU-second" if per_cpu else "grain-steps / s")
 ax.set_title("taichi_silo vs LAMMPS, one core each, per CPU-second" if per_cpu else
              "taichi_silo vs LAMMPS, 2-core CPU (shared, noisy)")
-ax.grid(True, which="both", alpha=0.3); ax.legend(fontsize=7)
+ax.grid(True, which="both", alpha=0.3); ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
 fig.tight_layout(); fig.savefig(out, dpi=110)
 print(out)
