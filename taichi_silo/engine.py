@@ -17,13 +17,15 @@ Contract
   last step of each launch only: between launches (where the host reads them) they are the last step's.
 - On the CPU each parallel loop costs a thread-pool round trip (50-120 us on these machines).  With several
   threads and at least ``SERIAL_BELOW`` active grains, many steps run inside one parallel loop of one block per
-  thread (``_steps_team``): each block advances a contiguous range of grains, and spin barriers on an atomic
-  counter separate the passes (two round trips a step become two barriers; a barrier that waits too long
-  stops the run with an error, never a silent wrong answer).  With one thread, or fewer than
-  ``SERIAL_BELOW`` active grains, the loops run serially on the calling thread: the
-  same arithmetic in the same order, and with fast math off (runtime.py) the same bits, so a run does not
-  depend on its thread count.  Serial steps run many to a launch (``_steps_serial``, up to the next list
-  rebuild): a launch and its return value cost 20-30 us here, a tenth of a 2k-grain step.
+  thread (``_steps_team``): in each pass every block takes ranges of grains as it comes free (``_take``), and
+  spin barriers on an atomic counter separate the passes (two round trips a step become two barriers; a
+  barrier that waits too long stops the run with an error, never a silent wrong answer).  The blocks must all
+  run at once: Taichi's pool has one worker a logical CPU, so the engine never plans more blocks than cores
+  (runtime.init caps the threads).  With one thread, or fewer than ``SERIAL_BELOW`` active grains, the loops
+  run serially on the calling thread, both passes chunk by chunk (``_fused``): the same arithmetic in the same
+  order, and with fast math off (runtime.py) the same bits, so a run does not depend on its thread count.
+  Serial steps run many to a launch (``_steps_serial``, up to the next list rebuild): a launch and its return
+  value cost 20-30 us here, a tenth of a 2k-grain step.
 - Positions ``x`` are f64 in both precisions; everything else (velocities, forces, springs, parameters) is in
   the working precision.  Relative vectors (grain to grain, grain to wall) are formed in f64 and then cast,
   so f32 resolves a contact's overlap as well far from the origin as near it.
