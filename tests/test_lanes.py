@@ -89,10 +89,12 @@ def test_rolling_resistance_takes_the_scalar_loop(ti_f64):
 def test_team_loop_gives_the_one_thread_bits_however_threads_take_grains(ti_f64, monkeypatch, ends):
     """The team loop's threads take ranges of grains as they come free (``_take``): two threads from the two
     ends of the id range, more threads in turn from one counter (forced here on two threads, this machine's
-    cores): which thread steps a grain changes no bit of the one-thread loop's pour."""
+    cores): which thread steps a grain changes no bit of the one-thread loop's pour.  The one-thread loop runs
+    both passes chunk by chunk (``_fused``), here in chunks of 64 grains, so that the 400 grains span seven."""
     import taichi_silo.engine as E
     monkeypatch.setattr(E, "TAKE_ENDS", ends)
     a = pour(monkeypatch, 4, serial=False)
+    monkeypatch.setattr(E, "FUSE_CHUNK", 64)
     b = pour(monkeypatch, 4, serial=True)
     assert a.threads == 2 and a.serial_below == 0 and a.take_ends == ends
     n = 400
