@@ -17,13 +17,7 @@ from pathlib import Path
 
 from .scene import SceneError, load_scene
 
-EXIT_USAGE = 2
-EXIT_UNSTABLE = 3
-EXIT_INTERRUPTED = 130
-
-
-class UsageError(Exception):
-    pass
+from .errors import EXIT_INTERRUPTED, EXIT_UNSTABLE, EXIT_USAGE, UsageError  # noqa: F401 (re-exported)
 
 
 def scene_dirs() -> list[Path]:
@@ -141,8 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     s = sub.add_parser("scene", help="run a scene: fill the tube, write the M_a(M_t) table and Janssen fit")
     s.add_argument("scene", help="a scene name (scenes/NAME.toml) or a path to a .toml file")
-    s.add_argument("--arch", choices=("cpu", "gpu"), default="cpu",
-                   help="cpu, or gpu = any GPU backend Taichi finds (cuda, vulkan, metal; falls back to cpu)")
+    s.add_argument("--arch", choices=("cpu", "gpu", "cuda", "vulkan", "metal"), default="cpu",
+                   help="cpu; gpu = a hardware GPU backend (cuda, metal, or vulkan on a real GPU; else the CPU, "
+                        "with a note); or a backend by name (vulkan also runs on Mesa's software device)")
     s.add_argument("--precision", choices=("f32", "f64"), default="f64")
     s.add_argument("--seed", type=int, default=0, help="seed of grain sizes and pour positions (default 0)")
     s.add_argument("--out", type=Path, default=None, help="output folder (default out/NAME/)")

@@ -108,13 +108,17 @@ PARALLEL_BUILD = None       # None: list rebuild's binning and scans in parallel
 # CPU running many steps a launch (_steps_serial, _steps_team); True: the CPU too, so that tests run the GPU's
 # step path on the CPU (tests/test_neighbours.py)
 KERNEL_STEPS = None
+# one launch a step (off the CPU): the host launches this many steps and then reads back once how many ran and
+# whether a list rebuild is due (a read-back waits for the device; steps after the one that makes a rebuild due
+# run over an empty range).  Measured on Vulkan's software device: docs/performance.md, GPU backends
+STEP_BATCH = 16
 # team loop: a thread that has finished its range of a pass takes the next, 1 / TEAM_GUIDE of the grains not yet
 # taken (at least TEAM_CHUNK_MIN), so that no thread waits long at the barrier after it whatever the grains'
 # contacts or the machine's load (_take; a static split measured 3-5 % slower on the settled 50k packing)
 TEAM_GUIDE = 4
 TEAM_CHUNK_MIN = 64
 TAKE_ENDS = True            # two threads take their ranges from the two ends of the id range (False: tests)
-T_BAR, T_DONE, T_TIMEOUT = 0, 1, 2      # slots of the team field
+T_BAR, T_DONE, T_TIMEOUT, T_GO = 0, 1, 2, 3      # slots of the team field
 T_CHUNK1, T_CHUNK2 = 8, 16              # slots of the taken field: a cache line each, padding around them
 # one thread: both passes of a step over chunks of this many grains in turn (_fused: 1.04-1.05x on the settled
 # 50k packing, the data of a chunk still in cache for pass 2)
@@ -167,6 +171,7 @@ class Engine:
         self.nlanes, self.team_lanes = max(LANES, 1), max(TEAM_LANES if LANES > 0 else 1, 1)
         self.lane_cap = LANE_CAP
         self.take_ends = TAKE_ENDS
+        self.step_batch = STEP_BATCH
         n = model.capacity
         self.capacity = n
         npairs = model.pair_capacity
@@ -200,7 +205,10 @@ class Engine:
         # per grain: which of its wall histories may be non-zero (H_WALL, H_BASE bits; set where unsure)
         self.wall_history = self.wall_friction or self.base_friction or self.rolling
         if self.wall_history:
-            self.whist = ti.field(ti.u8, n)
+            # a byte a grain on the CPU; i32 off it: on Vulkan (lavapipe) a u8 field's stores overwrote the low word
+            # of an f64 field (mass[0] came back rounded as if through f32; docs/performance.md, GPU backends)
+            self._hist_t = ti.u8 if on_cpu else ti.i32
+            self.whist = ti.field(self._hist_t, n)
         # template arguments of _wall; read only where the matching friction switch is on
         self._spring_wall = self.spring_wall if self.wall_friction else self.x
         self._spring_base = self.spring_base if self.base_friction else self.x
@@ -242,7 +250,7 @@ class Engine:
             self.ncon = ti.field(ti.i32, n)              # contacts each grain owned in its last pass 1
             if self.rotation:   # per pair: -r_j / |d| of the partner's torque, so that pass 2 takes no root
                 self.rfac = ti.field(float, npairs)
-        self.team = ti.field(ti.i32, 4)     # barrier count, steps done, barrier timeout (_steps_team)
+        self.team = ti.field(ti.i32, 4)     # barrier count, steps done, barrier timeout, go (_steps_team, _step)
         self.taken = ti.field(ti.i64, 24)   # grains taken so far in each pass of a team step (_take)
         # spatial sort (SORT_FROM): slot k holds grain ident[k]; perm[k] = the slot it came from at the last sort
         self.ident = ti.field(ti.i32, n)
@@ -366,11 +374,17 @@ class Engine:
                                        f"for the other {self.threads - 1} CPU thread(s); rerun with --threads 1")
                 left -= r >> 2
                 self._need = (r & 1) != 0
-        else:
-            for k in range(steps):
+        else:                               # one launch a step, read back once a batch (_step)
+            done = 0
+            while done < steps:
                 if self._need:
-                    self._build_list(n_active, nz, serial, k)
-                self._need = self._step(n_active, dt, serial) != 0
+                    self._build_list(n_active, nz, serial, done)
+                batch = min(self.step_batch, steps - done)
+                for k in range(batch):
+                    self._step(n_active, dt, serial, 1 if k == 0 else 0)
+                r = self._step_result()
+                done += r >> 1
+                self._need = (r & 1) != 0
         self.steps_done += steps
 
     def _build_list(self, n: int, nz: int, serial: bool, done: int):
@@ -483,51 +497,79 @@ class Engine:
     # ------------------------------------------------------------------ kernels
     @ti.kernel
     def _sum_wall(self, n: ti.i32):
+        """Sums in local f64 accumulators in a serial loop (exact order, any backend: on Vulkan an f64 ``+=`` on a
+        field is an atomic add that rounds the addend to f32, serial loop or not; docs/performance.md)."""
         for k in range(4):
             self.sums[k] = 0.0
         if ti.static(self.sensors):
             ti.loop_config(serialize=True)
-            for i in range(n):
-                self.sums[0] += self.base_fz[i]
-                self.sums[1] += self.wall_fz[i]
+            for _ in range(1):
+                base = ti.f64(0.0)
+                wall = ti.f64(0.0)
+                for i in range(n):
+                    base += self.base_fz[i]
+                    wall += self.wall_fz[i]
+                self.sums[0] = base
+                self.sums[1] = wall
 
     @ti.kernel
     def _diagnose(self, n: ti.i32):
-        for k in range(D_COUNT):
-            self.diag[k] = 0.0
+        """Energies, counts and extremes of the first n grains, in one serial loop with local accumulators (see
+        ``_sum_wall``): the same order, the same bits, on every backend."""
         ti.loop_config(serialize=True)
-        for i in range(n):
-            xi = self.x[i]
-            vi = self.v[i]
-            m = self.mass[i]
-            ek = 0.5 * m * vi.dot(vi)
-            if ti.static(self.rotation):
-                wi = self.w[i]
-                ek += 0.5 * wi.dot(wi) / self.inv_inertia[i]
-            self.diag[D_EK] += ek
-            self.diag[D_EP] += m * (-self.par[P_GZ]) * (xi[2] - self.pos64[1])
-            finite = 1
-            for c in ti.static(range(3)):
-                if not (ti.abs(xi[c]) < 1e30 and ti.abs(vi[c]) < 1e30):  # NaN compares false
-                    finite = 0
-            if finite == 0:
-                if self.diag[D_NONFINITE] == 0.0:
-                    self.diag[D_NONFINITE_I] = i
-                self.diag[D_NONFINITE] += 1.0
-            rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
-            if rho > self.pos64[0] or xi[2] < self.pos64[1] - self.radius[i] or xi[2] > self.pos64[2]:
-                if self.diag[D_OUTSIDE] == 0.0:
-                    self.diag[D_OUTSIDE_I] = i
-                self.diag[D_OUTSIDE] += 1.0
-            if self.overlap[i] > self.diag[D_OVERLAP]:
-                self.diag[D_OVERLAP] = self.overlap[i]
-                self.diag[D_OVERLAP_I] = i
-            sp = vi.norm()
-            if sp > self.diag[D_VMAX]:
-                self.diag[D_VMAX] = sp
-            top = xi[2] + self.radius[i]
-            if top > self.diag[D_ZTOP]:
-                self.diag[D_ZTOP] = top
+        for _ in range(1):
+            e_kin = ti.f64(0.0)
+            e_pot = ti.f64(0.0)
+            nonfinite = ti.f64(0.0)
+            nonfinite_i = ti.f64(0.0)
+            outside = ti.f64(0.0)
+            outside_i = ti.f64(0.0)
+            ovl_max = ti.f64(0.0)
+            ovl_i = ti.f64(0.0)
+            v_max = ti.f64(0.0)
+            z_top = ti.f64(0.0)
+            for i in range(n):
+                xi = self.x[i]
+                vi = self.v[i]
+                m = self.mass[i]
+                ek = 0.5 * m * vi.dot(vi)
+                if ti.static(self.rotation):
+                    wi = self.w[i]
+                    ek += 0.5 * wi.dot(wi) / self.inv_inertia[i]
+                e_kin += ek
+                e_pot += m * (-self.par[P_GZ]) * (xi[2] - self.pos64[1])
+                finite = 1
+                for c in ti.static(range(3)):
+                    if not (ti.abs(xi[c]) < 1e30 and ti.abs(vi[c]) < 1e30):  # NaN compares false
+                        finite = 0
+                if finite == 0:
+                    if nonfinite == 0.0:
+                        nonfinite_i = i
+                    nonfinite += 1.0
+                rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
+                if rho > self.pos64[0] or xi[2] < self.pos64[1] - self.radius[i] or xi[2] > self.pos64[2]:
+                    if outside == 0.0:
+                        outside_i = i
+                    outside += 1.0
+                if self.overlap[i] > ovl_max:
+                    ovl_max = self.overlap[i]
+                    ovl_i = i
+                sp = vi.norm()
+                if sp > v_max:
+                    v_max = sp
+                top = xi[2] + self.radius[i]
+                if top > z_top:
+                    z_top = top
+            self.diag[D_EK] = e_kin
+            self.diag[D_EP] = e_pot
+            self.diag[D_NONFINITE] = nonfinite
+            self.diag[D_NONFINITE_I] = nonfinite_i
+            self.diag[D_OUTSIDE] = outside
+            self.diag[D_OUTSIDE_I] = outside_i
+            self.diag[D_OVERLAP] = ovl_max
+            self.diag[D_OVERLAP_I] = ovl_i
+            self.diag[D_VMAX] = v_max
+            self.diag[D_ZTOP] = z_top
 
     @ti.kernel
     def _rebuild(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
@@ -583,18 +625,31 @@ class Engine:
         for k in range(n):
             self.nl.new_cnt[k] = self.ident[self.perm[k]]
             if ti.static(self.wall_history):      # not renumbered: every history may be non-zero
-                self.whist[k] = ti.cast(H_WALL | H_BASE, ti.u8)
+                self.whist[k] = ti.cast(H_WALL | H_BASE, self._hist_t)
         for k in range(n):
             self.ident[k] = self.nl.new_cnt[k]
 
     @ti.kernel
-    def _step(self, n: ti.i32, dt: float, serial: ti.template()) -> ti.i32:
-        self._pairs(n, dt, serial, 0)
-        self._gather_integrate(n, dt, serial, 1, 0)
+    def _step(self, n: ti.i32, dt: float, serial: ti.template(), first: ti.i32):
+        """One step in parallel loops (off the CPU), unless a list rebuild is due: then nothing (the loops run
+        over an empty range).  ``first``: the first launch of a batch, which zeroes the count of steps done.
+        The host launches up to STEP_BATCH of these and reads the count and the rebuild flag once
+        (``_step_result``), not after every step: a read-back waits for the device."""
+        if first != 0:
+            self.team[T_DONE] = 0
+        self.team[T_GO] = 1 - self.nl.state[S_NEED]
+        m = n * self.team[T_GO]
+        self._pairs(m, dt, serial, 0)
+        self._gather_integrate(m, dt, serial, 1, 0)
         ti.loop_config(serialize=serial)
-        for i in range(n):      # the step's positions, from the buffer pass 2 wrote (see _xr)
+        for i in range(m):      # the step's positions, from the buffer pass 2 wrote (see _xr)
             self.x[i] = self.x_old[i]
-        return self.nl.state[S_NEED]
+        self.team[T_DONE] += self.team[T_GO]
+
+    @ti.kernel
+    def _step_result(self) -> ti.i32:
+        """2 x the steps the batch of ``_step`` launches did + 1 if a list rebuild is due."""
+        return self.team[T_DONE] * 2 + self.nl.state[S_NEED]
 
     @ti.kernel
     def _steps_team(self, n: ti.i32, dt: float, count: ti.i32) -> ti.i32:
@@ -1193,7 +1248,7 @@ class Engine:
             hist_new &= ~H_BASE
         if ti.static(self.wall_history):
             if hist_new != hist:
-                self.whist[i] = ti.cast(hist_new, ti.u8)
+                self.whist[i] = ti.cast(hist_new, self._hist_t)
         fi = fi + fw + fb
         if keep != 0:
             self.f[i] = fi

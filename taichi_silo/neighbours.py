@@ -51,6 +51,8 @@ class PairList:
         self.rcv_start = ti.field(ti.i32, n)
         self.rcv_cnt = ti.field(ti.i32, n)
         self.pj = ti.field(ti.i32, self.pairs)          # partner of each owned pair
+        if self.regions == 0:       # compact rows (off the CPU): the owner of each owned pair (flat loops below)
+            self.pi = ti.field(ti.i32, self.pairs)
         self.rcv_j = ti.field(ti.i32, self.pairs)       # owner of each received pair (during a rebuild: old pj)
         self.rcv_p = ti.field(ti.i32, self.pairs)       # its position in the owner's row
         self.x_ref = ti.Vector.field(3, ti.f64, n)      # positions at the last build
@@ -134,7 +136,10 @@ class PairList:
         for k in range(no):
             q = so + k
             j = self.pj[q]
-            ti.atomic_add(self.rcv_cnt[j], 1)
+            if ti.static(self.regions > 0):
+                ti.atomic_add(self.rcv_cnt[j], 1)
+            else:               # counted in a flat loop over the slots (rebuild: no atomics in nested loops)
+                self.pi[q] = i
             old = -1
             sign = 1.0
             if ti.static(renumbered):
@@ -255,15 +260,30 @@ class PairList:
             self._fill_compact(x, radius, n, nz, spring, roll, park_s, park_r, has_spring, has_roll, serial,
                                perm, renumbered)
         ti.atomic_max(self.state[S_MAX], self.state[S_LAST])
+        if ti.static(self.regions == 0):
+            # compact rows fill slots 0 .. min(pairs listed, capacity) - 1 without gaps: the received counts and the
+            # scatter in flat loops over the slots.  On Vulkan (lavapipe) atomics inside a loop nested in a
+            # parallel loop lost increments (docs/performance.md, GPU backends); in a flat loop none were lost.
+            ti.loop_config(serialize=serial)
+            for q in range(ti.min(self.state[S_LAST], self.pairs)):
+                ti.atomic_add(self.rcv_cnt[self.pj[q]], 1)
         self._offsets(self.rcv_cnt, self.rcv_start, n, S_RCV)
-        ti.loop_config(serialize=serial)
-        for i in range(n):
-            lo = self.own_start[i]
-            for k in range(self.own_cnt[i]):
-                j = self.pj[lo + k]
+        if ti.static(self.regions == 0):
+            ti.loop_config(serialize=serial)
+            for q in range(ti.min(self.state[S_LAST], self.pairs)):
+                j = self.pj[q]
                 c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
-                self.rcv_j[c] = i
-                self.rcv_p[c] = lo + k
+                self.rcv_j[c] = self.pi[q]
+                self.rcv_p[c] = q
+        else:
+            ti.loop_config(serialize=serial)
+            for i in range(n):
+                lo = self.own_start[i]
+                for k in range(self.own_cnt[i]):
+                    j = self.pj[lo + k]
+                    c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
+                    self.rcv_j[c] = i
+                    self.rcv_p[c] = lo + k
         ti.loop_config(serialize=serial)
         for i in range(n):       # received part in ascending owner id (its pair position moves along)
             lo = self.rcv_start[i]

@@ -93,7 +93,8 @@ def provenance(scene, runtime_info, seed: int, extra: dict | None = None) -> dic
             "git_commit": git_commit(), "scene_path": scene.path, "scene_text": scene.text}
     if runtime_info is not None:
         prov.update(arch=runtime_info.arch, arch_requested=runtime_info.requested,
-                    precision=runtime_info.precision, cpu_threads=runtime_info.cpu_threads)
+                    precision=runtime_info.precision, cpu_threads=runtime_info.cpu_threads,
+                    device=runtime_info.device)
     if extra:
         prov.update(extra)
     return prov

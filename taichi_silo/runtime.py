@@ -2,43 +2,53 @@
 
 Contract: ``init(arch, precision)`` initialises Taichi once per call (a second call resets it, which is what
 the tests rely on) and returns a ``RuntimeInfo`` naming the arch that was actually obtained.  ``arch="gpu"``
-asks Taichi for any GPU backend (cuda, vulkan, metal); if none is found it falls back to the CPU and says so.
+takes a hardware GPU backend (cuda, metal, or vulkan on a device that is not a CPU: devices.py); where there is
+none it runs on the CPU backend and says why in one line.  ``arch="cuda"``, ``"vulkan"`` or ``"metal"`` asks for
+that backend by name (a software Vulkan device included) and raises UsageError where Taichi cannot start on it.
 Nothing else in the package imports-and-initialises Taichi.  Fast math is off (IEEE arithmetic as written).
 """
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
 
 import taichi as ti
 
-ARCHES = ("cpu", "gpu")
+from . import devices
+from .errors import UsageError
+
+ARCHES = ("cpu", "gpu", "cuda", "vulkan", "metal")
 PRECISIONS = ("f32", "f64")
+GPU_ARCHES = ("cuda", "vulkan", "metal")
 
 
 @dataclass(frozen=True)
 class RuntimeInfo:
     arch: str          # the arch Taichi runs on: x64, arm64, cuda, vulkan, metal
-    requested: str     # what the user asked for: cpu or gpu
+    requested: str     # what the user asked for: cpu, gpu, cuda, vulkan or metal
     precision: str     # f32 or f64
     fell_back: bool    # asked for a GPU and got the CPU
     cpu_threads: int
-
-
-_PROBE = ("import sys, taichi as ti; ti.init(arch=ti.gpu, log_level=ti.ERROR); "
-          "sys.exit(0 if ti.lang.impl.current_cfg().arch not in (ti.x64, ti.arm64) else 3)")
+    device: str = ""   # the Vulkan device(s) where Taichi runs on Vulkan, with their types
 
 
 def gpu_available() -> bool:
-    """Whether Taichi finds a GPU backend, probed in a subprocess: on some CPU-only machines ``ti.init(ti.gpu)``
-    crashes the interpreter (a segmentation fault) instead of falling back."""
-    try:
-        return subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, timeout=120).returncode == 0
-    except (OSError, subprocess.SubprocessError):
-        return False
+    """Whether ``--arch gpu`` finds a hardware GPU backend: CUDA, Metal, or Vulkan on a device that is not a CPU
+    (devices.py; probed in a subprocess)."""
+    return _gpu_choice(devices.probe("gpu"))[0] is not None
+
+
+def _gpu_choice(pr: devices.Probe) -> tuple[str | None, str]:
+    """(the arch that --arch gpu takes, or None for the CPU; why, when the CPU)."""
+    if pr.arch in ("cuda", "metal") or (pr.arch == "vulkan" and not pr.software_only):
+        return pr.arch, ""
+    if pr.arch == "vulkan":
+        return None, (f"the only Vulkan device is {pr.vulkan_text()}, a software renderer on the CPU (slower than "
+                      f"the CPU backend); running on the CPU backend (--arch vulkan runs on it anyway)")
+    why = f" ({pr.error})" if pr.error else ""
+    return None, f"no GPU backend (cuda, vulkan, metal) was found{why}; running on the CPU"
 
 
 def others_running(samples: int = 9, gap: float = 0.005) -> int | None:
@@ -80,36 +90,52 @@ def default_threads(note: bool = True) -> int:
 
 def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: bool = True,
          cpu_threads: int | None = None) -> RuntimeInfo:
-    """Initialise Taichi.  ``arch`` is ``cpu`` or ``gpu``, ``precision`` is ``f32`` or ``f64``."""
+    """Initialise Taichi.  ``arch``: ``cpu``; ``gpu`` (a hardware GPU backend if there is one, else the CPU with a
+    one-line note on stderr; a software Vulkan device does not count); or a backend by name, ``cuda``,
+    ``vulkan``, ``metal`` (UsageError if Taichi cannot start on it).  ``precision``: ``f32`` or ``f64``."""
     if arch not in ARCHES:
-        raise ValueError(f"arch {arch!r}: allowed {', '.join(ARCHES)}")
+        raise UsageError(f"--arch {arch}: allowed {', '.join(ARCHES)}")
     if precision not in PRECISIONS:
-        raise ValueError(f"precision {precision!r}: allowed {', '.join(PRECISIONS)}")
+        raise UsageError(f"--precision {precision}: allowed {', '.join(PRECISIONS)}")
     fp = ti.f64 if precision == "f64" else ti.f32
     # fast_math off: IEEE arithmetic as written (no reassociation, no contraction into FMAs), so that the serial
     # and the parallel compilation of a loop (engine.SERIAL_BELOW) give the same bits and results do not depend
-    # on the thread count; measured cost within the noise (docs/performance.md, fourth round)
+    # on the thread count; measured cost within the noise (docs/performance.md)
     kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, fast_math=False,
                   log_level=ti.WARN if quiet else ti.INFO, offline_cache=True)
+    want, note, device = None, "", ""
+    if arch == "gpu":
+        pr = devices.probe("gpu")
+        want, note = _gpu_choice(pr)
+        if note:
+            print(f"taichi_silo: --arch gpu: {note}", file=sys.stderr)
+    elif arch in GPU_ARCHES:
+        pr = devices.probe(arch)
+        if pr.arch != arch:
+            why = pr.error or f"Taichi fell back to {pr.arch}"
+            hint = " (a software one: apt-get install mesa-vulkan-drivers)" if arch == "vulkan" else ""
+            raise UsageError(f"--arch {arch}: Taichi cannot start on {arch} here ({why}); a {arch} device is "
+                             f"needed{hint}; allowed: {', '.join(ARCHES)}")
+        want = arch
+    if want == "metal" and precision == "f64":
+        raise UsageError("--precision f64: Metal has no 64-bit floats; use --precision f32 on --arch metal")
+    if want == "vulkan":
+        device = pr.vulkan_text()
     explicit = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0"))
-    want_gpu = arch == "gpu" and gpu_available()
-    threads = explicit or (default_threads() if not want_gpu else (os.cpu_count() or 1))
+    threads = explicit or (default_threads() if want is None else (os.cpu_count() or 1))
     cores = os.cpu_count() or 1
-    if threads > cores and not want_gpu:
+    if threads > cores and want is None:
         # Taichi's CPU thread pool runs at most one worker a logical CPU; the step loop's threads wait for each
         # other, so more threads than workers would wait for a thread that never starts (engine.py _steps_team)
         print(f"taichi_silo: {threads} CPU threads asked for, {cores} cores: running {cores} (the step loop needs "
               f"all its threads running at once)", file=sys.stderr)
         threads = cores
-    ti_arch = ti.gpu if want_gpu else ti.cpu
-    if not want_gpu:
+    if want is None:
         kwargs["cpu_max_num_threads"] = threads
-    ti.init(arch=ti_arch, **kwargs)
+    ti.init(arch=getattr(ti, want) if want else ti.cpu, **kwargs)
     got = ti.lang.impl.current_cfg().arch
     got_name = str(got).split(".")[-1]
-    fell_back = arch == "gpu" and got in (ti.x64, ti.arm64)
-    if fell_back:
-        print("taichi_silo: --arch gpu: no GPU backend (cuda, vulkan, metal) was found; running on the CPU",
-              file=sys.stderr)
-    return RuntimeInfo(arch=got_name, requested=arch, precision=precision, fell_back=fell_back,
-                       cpu_threads=threads)
+    if want is not None and got_name != want:
+        raise UsageError(f"--arch {arch}: Taichi started on {got_name} instead of {want}")
+    return RuntimeInfo(arch=got_name, requested=arch, precision=precision,
+                       fell_back=arch == "gpu" and want is None, cpu_threads=threads, device=device)
