@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main():
-    import taichi_silo.engine as E
+    import taichi_silo.engine.tuning as E
     from taichi_silo import runtime
     thr = int(sys.argv[1])
     ns = [int(s) for s in sys.argv[2].split(",")]

@@ -161,7 +161,7 @@ def worker_ours(a) -> dict:
     from taichi_silo import runtime
     info = runtime.init(a.arch, a.precision, cpu_threads=a.threads)
     import taichi as ti
-    import taichi_silo.engine as engine_module
+    import taichi_silo.engine.tuning as engine_module
     from taichi_silo.engine import Engine
     from taichi_silo.model import Model
     if a.kernel_steps:      # the GPU's step path (one launch a step, parallel rebuild) wherever this runs
@@ -364,7 +364,7 @@ def main(argv=None):
     ap.add_argument("--ranks", default="1,2", help="LAMMPS configurations to try: R MPI ranks, or RxT "
                     "(R ranks of T OpenMP threads, e.g. 1x2); the fastest counts")
     ap.add_argument("--threads", type=int, default=2, help="our CPU threads")
-    ap.add_argument("--arch", default="cpu", choices=("cpu", "gpu"))
+    ap.add_argument("--arch", default="cpu", choices=("cpu", "gpu", "cuda", "vulkan", "metal"))
     ap.add_argument("--kernel-steps", action="store_true",
                     help="our engine on the GPU's step path (one launch a step, rebuild in parallel loops) even "
                          "on the CPU: a dry run of benchmarks/gpu_check.sh")

@@ -20,6 +20,14 @@ import taichi as ti
 SCAN_BLOCK = 1024   # entries a thread sums in BlockScan
 
 
+def even(k: int) -> int:
+    """k rounded up to an even number.  Every field of the engine has an even length, so that each field's size
+    in bytes is a multiple of 8: on Vulkan (Mesa's lavapipe) a field of an odd number of 4-byte elements beside an
+    8-byte field lost its last element or overwrote the low word of the other's first (a grid dimension, a grain's
+    mass); with even lengths none did (docs/performance.md, GPU backends)."""
+    return int(k) + (int(k) & 1)
+
+
 @ti.func
 def insertion_sort(arr: ti.template(), lo, cnt):
     """Sort arr[lo .. lo + cnt) ascending in place (a few entries: a cell's ids, a grain's partners)."""
@@ -42,7 +50,7 @@ class BlockScan:
     serial scan, whatever the threads."""
 
     def __init__(self, length: int):
-        self.sums = ti.field(ti.i32, length // SCAN_BLOCK + 2)
+        self.sums = ti.field(ti.i32, even(length // SCAN_BLOCK + 2))
 
     @ti.func
     def exclusive(self, cnt: ti.template(), start: ti.template(), n, out: ti.template(), out_i):
@@ -81,16 +89,16 @@ class Grid:
         self.parallel = bool(parallel)
         if not geometry_only:
             self.scan = BlockScan(max(capacity, self.cell_count_total + 1))
-            self.count = ti.field(ti.i32, self.cell_count_total)
-            self.start = ti.field(ti.i32, self.cell_count_total + 1)
-            self.fill = ti.field(ti.i32, self.cell_count_total)
-            self.cell_of = ti.field(ti.i32, capacity)
-            self.sorted_id = ti.field(ti.i32, capacity)
+            self.count = ti.field(ti.i32, even(self.cell_count_total))
+            self.start = ti.field(ti.i32, even(self.cell_count_total + 1))
+            self.fill = ti.field(ti.i32, even(self.cell_count_total))
+            self.cell_of = ti.field(ti.i32, even(capacity))
+            self.sorted_id = ti.field(ti.i32, even(capacity))
         self.geom = ti.field(float, 6)     # origin xyz, 1 / cell edge xyz
-        self.shape = ti.field(ti.i32, 3)
+        self.shape = ti.field(ti.i32, 4)   # x, y, z, unused (an even length: ``even``)
         self.geom.from_numpy(np.array(
             list(origin) + [1.0 / c for c in cell], dtype=self.geom.to_numpy().dtype))
-        self.shape.from_numpy(np.array(self.dims, dtype="int32"))
+        self.shape.from_numpy(np.array(self.dims + (0,), dtype="int32"))
 
     @ti.func
     def cell_coords_clamped(self, p, nz):

@@ -29,7 +29,7 @@ Contract
 
 import taichi as ti
 
-from .grid import insertion_sort
+from .grid import even, insertion_sort
 
 S_NEED, S_OVERFLOW, S_MAX, S_BUILDS, S_LAST, S_RCV, S_REDO, S_COUNT = range(8)
 
@@ -40,9 +40,9 @@ class PairList:
         self.grid = grid
         self.regions = int(regions)     # CPU: rows filled in one scan, this many id ranges (0: compact)
         self.block = int(block)         # iterations of a parallel loop that Taichi gives one CPU thread
-        self.pairs = int(pairs)
+        self.pairs = even(pairs)
         self.skin = float(skin)
-        n = capacity
+        n = even(capacity)
         self.own_start = ti.field(ti.i32, n)
         self.own_cnt = ti.field(ti.i32, n)
         self.old_start = ti.field(ti.i32, n)
@@ -56,7 +56,7 @@ class PairList:
         self.rcv_j = ti.field(ti.i32, self.pairs)       # owner of each received pair (during a rebuild: old pj)
         self.rcv_p = ti.field(ti.i32, self.pairs)       # its position in the owner's row
         self.x_ref = ti.Vector.field(3, ti.f64, n)      # positions at the last build
-        self.state = ti.field(ti.i32, S_COUNT)
+        self.state = ti.field(ti.i32, even(S_COUNT))
         self.geo = ti.field(ti.f64, 2)                  # skin, (skin / 2)^2
         self.geo[0] = self.skin
         self.geo[1] = (0.5 * self.skin) ** 2

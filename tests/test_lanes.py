@@ -22,7 +22,7 @@ SPACING = 0.0046     # the lattice of test_sort.py: grains of 3-5 mm start in co
 
 def pour(monkeypatch, lanes, law="linear", cap=1024, serial=False, n=400, steps=8000, seed=3):
     from dataclasses import replace
-    import taichi_silo.engine as E
+    import taichi_silo.engine.tuning as E
     from taichi_silo.model import Model
     from taichi_silo.scene import parse_scene
     monkeypatch.setattr(E, "LANES", lanes)
@@ -91,7 +91,7 @@ def test_team_loop_gives_the_one_thread_bits_however_threads_take_grains(ti_f64,
     ends of the id range, more threads in turn from one counter (forced here on two threads, this machine's
     cores): which thread steps a grain changes no bit of the one-thread loop's pour.  The one-thread loop runs
     both passes chunk by chunk (``_fused``), here in chunks of 64 grains, so that the 400 grains span seven."""
-    import taichi_silo.engine as E
+    import taichi_silo.engine.tuning as E
     monkeypatch.setattr(E, "TAKE_ENDS", ends)
     a = pour(monkeypatch, 4, serial=False)
     monkeypatch.setattr(E, "FUSE_CHUNK", 64)

@@ -204,7 +204,7 @@ def test_parallel_binning_and_scans_give_the_same_pour(ti_f64, monkeypatch):
     """Off the CPU the rebuild bins the grains and scans the counts in parallel loops (grid.py BlockScan, an
     atomic scatter, then each cell's ids sorted), since a serial loop there is one GPU thread.  Run here on the
     CPU (engine.PARALLEL_BUILD): the same cell lists, the same pair lists, so bitwise the same pour."""
-    import taichi_silo.engine as E
+    import taichi_silo.engine.tuning as E
     monkeypatch.setattr(E, "PARALLEL_BUILD", True)
     _, a, steps = pour(0.1, 2000)
     monkeypatch.setattr(E, "PARALLEL_BUILD", False)
@@ -225,7 +225,7 @@ def test_the_gpus_step_path_gives_the_cpus_pour(ti_f64, monkeypatch):
     serial or team step loop, no spatial sort) after a rebuild in parallel loops.  Run that path here on the CPU
     (engine.KERNEL_STEPS, PARALLEL_BUILD) against the CPU's own (the team loop with lanes, 1,200 grains on the
     threads of the CPU backend): the same arithmetic in the same order, so bitwise the same pour."""
-    import taichi_silo.engine as E
+    import taichi_silo.engine.tuning as E
     monkeypatch.setattr(E, "PARALLEL_BUILD", True)
     monkeypatch.setattr(E, "KERNEL_STEPS", True)
     n = 1200

@@ -72,13 +72,28 @@ def test_vulkan_list_is_every_pair_within_the_cutoff_both_parts(vulkan_device, n
     assert eng.diagnostics(n)["neighbour_overflow"] == 0
 
 
+def _column(n=300):
+    """n frictional grains on a jittered lattice (test_neighbours.pour), pushed onto the base and out to the wall
+    so that every kind of contact is there: grain-grain, grain-base, grain-wall."""
+    model, eng, _ = pour(0.1, 0, n=n)
+    x, v = eng.positions(n), eng.velocities(n)
+    x *= 0.94                                          # lattice spacing 3.95 mm: neighbours overlap
+    x[:, 2] -= x[:, 2].min() - 0.0019                  # the bottom layer 0.1 mm into the base
+    rho = np.hypot(x[:, 0], x[:, 1])
+    out = rho > 0.008                                  # the outer ring 0.1 mm into the wall (R = 15 mm)
+    x[out, :2] *= ((0.015 - 0.0019) / rho[out])[:, None]
+    place(eng, x, v)
+    eng.set_active_height(0.2)
+    return model, eng
+
+
 def _one_step(arch, precision, steps=1):
     from taichi_silo import runtime
     if arch == "cpu":
         runtime.init("cpu", precision)
     else:
         init_vulkan(precision)
-    model, eng, _ = pour(0.1, 0, n=300)
+    model, eng = _column()
     eng.step(300, 1e-5, steps)
     return {"x": eng.positions(300), "v": eng.velocities(300), "w": eng.spins(300), "f": eng.forces(300),
             "wall": np.array(eng.wall_forces(300)), "springs": eng.pair_history(300),
@@ -101,14 +116,14 @@ def test_vulkan_forces_of_one_step_match_the_cpu(vulkan_device, precision):
     s_scale = max(np.abs(s).max() for s in cpu["springs"].values())
     assert max(np.abs(vk["springs"][q] - cpu["springs"][q]).max() for q in cpu["springs"]) <= tol * s_scale
     assert vk["e_kin"] == pytest.approx(cpu["e_kin"], rel=tol)
-    assert cpu["wall"][0] > 0          # some grains start on the base
+    assert cpu["wall"][0] > 0 and cpu["wall"][1] != 0      # grains start on the base and against the wall
 
 
 def test_vulkan_sums_are_exact_f64(vulkan_device):
     """The base-force sum of many grains in f64 on Vulkan equals numpy's sum of the same per-grain forces in the
     same order (an f64 += on a field there rounded each addend to f32)."""
     init_vulkan("f64")
-    model, eng, _ = pour(0.1, 0, n=300)
+    model, eng = _column()
     eng.step(300, 1e-5, 1)
     base, wall = eng.wall_forces(300)
     per = eng.base_fz.to_numpy()[:300]
@@ -117,8 +132,9 @@ def test_vulkan_sums_are_exact_f64(vulkan_device):
         acc += float(f)
     assert base == acc and np.count_nonzero(per) > 10
     d = eng.diagnostics(300)
-    m, v = eng.mass.to_numpy()[:300], eng.v.to_numpy()[:300]
-    assert d["e_kin"] == pytest.approx(float(np.sum(0.5 * m * (v * v).sum(1))), rel=1e-13)
+    m, v, w, r = model.mass[:300], eng.velocities(300), eng.spins(300), model.radius[:300]
+    e_kin = float(np.sum(0.5 * m * (v * v).sum(1) + 0.5 * 0.4 * m * r * r * (w * w).sum(1)))
+    assert d["e_kin"] == pytest.approx(e_kin, rel=1e-13)
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
@@ -143,20 +159,30 @@ def test_vulkan_pair_and_plate_collisions_match_the_closed_form(vulkan_device, p
 
 
 def test_vulkan_frictionless_wall_column_base_carries_the_whole_weight(vulkan_device):
-    """A small column poured on Vulkan in two batches with a frictionless wall: at every level the base carries
-    the weight (M_a = M_t within 1 %) and the wall no vertical force (PHYSICS.md section 5.7)."""
-    init_vulkan("f64")
+    """A column filled on the CPU with a frictionless wall (two batches of 40), handed to Vulkan and stepped on
+    there: the base carries the weight (M_a = M_t within 1 %, averaged over the last 1,000 of 3,000 steps) and
+    the wall no vertical force (PHYSICS.md section 5.7).  The fill itself on Vulkan is the smoke test below."""
+    from taichi_silo import runtime
     from helpers import engine_for
+    from taichi_silo.model import G
     from taichi_silo.protocol import FillRun
+    runtime.init("cpu", "f64")
     scene = make_scene(n=80, batch=40, D=0.02, H=0.1, d=0.004, rho=1200.0, E=5e5, e=0.3, mu=0.5,
                        mu_w=0.0, wf="false", dt=2e-5, settle=1e-4, window=0.01, pour=0.004)
     model, eng = engine_for(scene)
-    res = FillRun(scene, eng, model).run()
-    assert res.complete, res.reason
-    for lv in res.levels:
-        assert lv["settled"]
-        assert lv["m_a_kg"] == pytest.approx(lv["m_t_kg"], rel=0.01)
-        assert abs(lv["wall_force_n"]) < 1e-12
+    assert FillRun(scene, eng, model).run().complete
+    x, v, w = eng.positions(80), eng.velocities(80), eng.spins(80)
+    init_vulkan("f64")
+    model, eng = engine_for(scene)
+    place(eng, x, v, w)
+    eng.step(80, 2e-5, 2000)
+    base, wall = np.zeros(100), np.zeros(100)
+    for k in range(100):
+        eng.step(80, 2e-5, 10)
+        base[k], wall[k] = eng.wall_forces(80)
+    weight = float(model.mass[:80].sum()) * G
+    assert base.mean() == pytest.approx(weight, rel=0.01)
+    assert np.abs(wall).max() < 1e-12
 
 
 @pytest.mark.slow

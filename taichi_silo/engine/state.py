@@ -1,0 +1,324 @@
+"""State: the engine's per-grain and per-pair fields, what goes in and what comes out.
+
+Contract
+- ``_init_state(model)`` allocates the SoA fields for ``model.capacity`` grains and ``model.pair_capacity`` pair
+  slots; a field that an effect needs exists only when the scene switches that effect on.  Positions ``x`` are
+  f64 in both precisions, in two buffers used in turn by the steps (``x``, ``x_old``; pairs.py ``_xr``);
+  everything else is in the working precision.
+- ``insert``, ``set_state``, ``set_base_z``, ``set_active_height``: the host's ways in.  After a spatial sort
+  (rebuild.py) only new grains may be inserted; ``set_state`` puts every grain back in its own slot.
+- The accessors (``positions``, ``velocities``, ``spins``, ``forces``, ``grain_field``, ``neighbour_pairs``,
+  ``pair_history``) speak grain ids, whatever the sort has done to the slots.
+- ``wall_forces`` and ``diagnostics`` sum in f64 in one serial loop with local accumulators: the same order, the
+  same bits on every backend (on Vulkan an f64 ``+=`` on a field rounds the addend to f32).
+"""
+import numpy as np
+import taichi as ti
+
+from ..grid import even
+from ..model import PAIRS, Model
+from ..neighbours import S_BUILDS, S_LAST, S_MAX, S_OVERFLOW
+from .layout import (D_COUNT, D_EK, D_EP, D_NONFINITE, D_NONFINITE_I, D_OUTSIDE, D_OUTSIDE_I, D_OVERLAP,
+                     D_OVERLAP_I, D_VMAX, D_ZTOP, H_BASE, H_WALL, P_CAP, P_COUNT, P_DRAG, P_ESTAR, P_ETAT, P_GSTAR,
+                     P_GX, P_GY, P_GZ, P_KNA, P_KNB, P_KT, P_MU, P_MUR, P_R, P_TOP, P_ZB, P_ZETA)
+
+
+class State:
+    def _init_state(self, model: Model):
+        # even lengths (grid.py ``even``): grains past model.capacity are padding and never active
+        n = even(model.capacity)
+        self.capacity = n
+        npairs = even(model.pair_capacity)
+        self.x = ti.Vector.field(3, ti.f64, n)      # f64 in both precisions (module docstring)
+        self.x_old = ti.Vector.field(3, ti.f64, n)  # the positions' second buffer (_xr); scratch between launches
+        self.v = ti.Vector.field(3, float, n)
+        self.f = ti.Vector.field(3, float, n)
+        self.radius = ti.field(float, n)
+        self.mass = ti.field(float, n)
+        if self.sensors:
+            self.base_fz = ti.field(ti.f64, n)
+            self.wall_fz = ti.field(ti.f64, n)
+        self.overlap = ti.field(float, n)
+        if self.rotation:
+            self.w = ti.Vector.field(3, float, n)
+            self.tq = ti.Vector.field(3, float, n)
+            self.inv_inertia = ti.field(float, n)
+        # per pair slot of the half list: the force on the owner this step, the history (neighbours.py)
+        self.fpair = ti.Vector.field(3, float, npairs)
+        if self.grain_friction:
+            self.spring = ti.Vector.field(3, float, npairs)
+        if self.rolling:       # rolling angle per contact (elastic-plastic rolling spring, contact.py)
+            self.roll = ti.Vector.field(3, float, npairs)
+            self.mpair = ti.Vector.field(3, float, npairs)     # rolling torque on the owner this step
+            self.roll_wall = ti.Vector.field(3, float, n)
+            self.roll_base = ti.Vector.field(3, float, n)
+        if self.wall_friction:
+            self.spring_wall = ti.Vector.field(3, float, n)
+        if self.base_friction:
+            self.spring_base = ti.Vector.field(3, float, n)
+        # per grain: which of its wall histories may be non-zero (H_WALL, H_BASE bits; set where unsure)
+        self.wall_history = self.wall_friction or self.base_friction or self.rolling
+        if self.wall_history:
+            # a byte a grain on the CPU; i32 off it: on Vulkan (lavapipe) a u8 field's stores overwrote the low word
+            # of an f64 field (mass[0] came back rounded as if through f32; docs/performance.md, GPU backends)
+            self._hist_t = ti.u8 if self.on_cpu else ti.i32
+            self.whist = ti.field(self._hist_t, n)
+        # template arguments of _wall; read only where the matching friction switch is on
+        self._spring_wall = self.spring_wall if self.wall_friction else self.x
+        self._spring_base = self.spring_base if self.base_friction else self.x
+        self._roll_wall = self.roll_wall if self.rolling else self.x
+        self._roll_base = self.roll_base if self.rolling else self.x
+        self._spring = self.spring if self.grain_friction else self.x
+        self._roll = self.roll if self.rolling else self.x
+        self._mpair = self.mpair if self.rolling else self.x
+        self.par = ti.field(float, even(P_COUNT))
+        self.diag = ti.field(ti.f64, D_COUNT)
+        self.sums = ti.field(ti.f64, 4)
+        self.pos64 = ti.field(ti.f64, 3)           # tube radius, base z, tube top: compared with x in f64
+
+    def _upload(self, m: Model):
+        par = np.zeros(P_COUNT)
+        gdir = np.asarray(m.gravity_dir, float)
+        par[P_GX], par[P_GY] = m.gravity * gdir[0], m.gravity * gdir[1]
+        par[P_GZ] = -m.gravity if not self.tilted else m.gravity * gdir[2]
+        par[P_CAP] = m.scene.effects.attraction_cap
+        par[P_DRAG] = m.scene.effects.air_drag
+        par[P_R] = m.tube_radius
+        par[P_ZB] = m.base_z
+        par[P_TOP] = m.base_z + m.scene.silo.height
+        par[P_KNA], par[P_KNB] = m.kn_a, m.kn_b
+        par[P_KT], par[P_ETAT] = m.kt_ratio, m.etat_ratio
+        for k, name in enumerate(PAIRS):
+            par[P_ZETA + k] = m.pairs[name].zeta
+            par[P_MU + k] = m.pairs[name].friction
+            par[P_MUR + k] = m.pairs[name].rolling_friction
+            par[P_ESTAR + k] = m.e_star[name]
+            par[P_GSTAR + k] = m.g_star[name]
+        self.par.from_numpy(np.resize(par, self.par.shape[0]).astype(self.par.to_numpy().dtype))
+        self.pos64.from_numpy(np.array([par[P_R], par[P_ZB], par[P_TOP]], dtype=np.float64))
+        self.ident.from_numpy(np.arange(self.capacity, dtype=np.int32))
+        self._sorted_n = 0
+        if self.wall_history:
+            self.whist.fill(H_WALL | H_BASE)
+        pad = self.capacity - len(m.radius)     # padding grains (never active): unit radius and mass
+        radius = np.concatenate([m.radius, np.ones(pad)])
+        mass = np.concatenate([m.mass, np.ones(pad)])
+        self.radius.from_numpy(radius.astype(self.radius.to_numpy().dtype))
+        self.mass.from_numpy(mass.astype(self.mass.to_numpy().dtype))
+        if self.rotation:
+            self.inv_inertia.from_numpy((1.0 / (0.4 * mass * radius ** 2)).astype(
+                self.inv_inertia.to_numpy().dtype))
+
+    def set_base_z(self, z: float):
+        self.par[P_ZB] = z
+        self.pos64[1] = z
+
+    def insert(self, start, pos, vel):
+        """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities.  After a
+        spatial sort, only new grains may be inserted (start at or above the sorted ones); ``set_state``
+        renumbers everything back first."""
+        if start < self._sorted_n:
+            raise ValueError(f"insert at grain {start}: grains below {self._sorted_n} are renumbered by the "
+                             f"spatial sort; insert new grains from {self._sorted_n} on, or use set_state")
+        self._insert(start, len(pos), np.ascontiguousarray(pos, dtype=np.float64),
+                     np.ascontiguousarray(vel, dtype=np.float64))
+        self._need = True
+
+    @ti.kernel
+    def _insert(self, start: ti.i32, count: ti.i32, pos: ti.types.ndarray(), vel: ti.types.ndarray()):
+        for k in range(count):
+            i = start + k
+            self.x[i] = ti.Vector([pos[k, 0], pos[k, 1], pos[k, 2]], dt=ti.f64)
+            self.v[i] = ti.Vector([vel[k, 0], vel[k, 1], vel[k, 2]], dt=float)
+            if ti.static(self.rotation):
+                self.w[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.rolling):
+                self.roll_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+                self.roll_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.wall_friction):
+                self.spring_wall[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+            if ti.static(self.base_friction):
+                self.spring_base[i] = ti.Vector([0.0, 0.0, 0.0], dt=float)
+        self.nl.forget(start, count, self.capacity)
+
+    def set_state(self, x, v, w=None):
+        """Overwrite the whole state (tests and benchmarks); history is cleared and the grains take their own
+        slots again (no spatial sort in effect until the next)."""
+        n = len(x)
+        if self._sorted_n:
+            self._upload(self.model)     # radius, mass, inertia back in id order; ident the identity
+        self.insert(0, x, v)
+        if w is not None and self.rotation:
+            wf = self.w.to_numpy()
+            wf[:n] = w
+            self.w.from_numpy(wf)
+
+    def set_active_height(self, z_top: float):
+        """Grains are expected below z_top: the grid is built over the cell layers up to there only."""
+        self.nz = self.grid.layers_below(z_top)
+
+    def _owned(self, n: int):
+        """(owner, partner, absolute slot) of every pair of the current list, as numpy arrays; owner and
+        partner are the grains' slots (``_ids()`` maps them to grain ids)."""
+        start, cnt = self.nl.own_start.to_numpy()[:n], self.nl.own_cnt.to_numpy()[:n]
+        pj = self.nl.pj.to_numpy()
+        owner = np.repeat(np.arange(n), cnt)
+        slot = np.concatenate([np.arange(s, s + c) for s, c in zip(start, cnt)] or [np.zeros(0, int)])
+        return owner, pj[slot], slot
+
+    def neighbour_pairs(self, n: int) -> set:
+        """{(i, j)} of the current Verlet list, both orders, in grain ids (tests)."""
+        owner, partner, _ = self._owned(n)
+        ids = self._ids()
+        owner, partner = ids[owner], ids[partner]
+        return {(int(i), int(j)) for i, j in zip(owner, partner)} | {(int(j), int(i)) for i, j in zip(owner, partner)}
+
+    def pair_history(self, n: int, name: str = "spring") -> dict:
+        """{(i, j): the pair's tangential spring (``spring``) or rolling angle (``roll``), i < j}, for the listed
+        pairs where it is not zero (tests); {} when the effect is off.  In grain ids, seen from grain i (the
+        owner slot keeps it seen from itself: the other way round it changes sign)."""
+        if not hasattr(self, name):
+            return {}
+        owner, partner, slot = self._owned(n)
+        ids = self._ids()
+        h = getattr(self, name).to_numpy()
+        out = {}
+        for a, b, q in zip(ids[owner], ids[partner], slot):
+            if np.any(h[q] != 0):
+                out[(int(a), int(b)) if a < b else (int(b), int(a))] = h[q] if a < b else -h[q]
+        return out
+
+    def _ids(self) -> np.ndarray:
+        """ident: the grain in each slot (the identity unless a spatial sort is in effect)."""
+        return self.ident.to_numpy() if self._sorted_n else np.arange(self.capacity)
+
+    def grain_field(self, name: str, n: int) -> np.ndarray:
+        """A per-grain field (``x``, ``v``, ``spring_wall``, ...) of grains 0 .. n-1, in grain id order whatever
+        the spatial sort has done to the slots."""
+        a = getattr(self, name).to_numpy()
+        if not self._sorted_n:
+            return a[:n]
+        out = np.empty_like(a)
+        out[self.ident.to_numpy()] = a
+        return out[:n]
+
+    def positions(self, n: int) -> np.ndarray:
+        return self.grain_field("x", n)
+
+    def velocities(self, n: int) -> np.ndarray:
+        return self.grain_field("v", n)
+
+    def spins(self, n: int) -> np.ndarray:
+        return self.grain_field("w", n) if self.rotation else np.zeros((n, 3))
+
+    def forces(self, n: int) -> np.ndarray:
+        return self.grain_field("f", n)
+
+    def wall_forces(self, n):
+        """(vertical force of the base on the grains, vertical force of the side wall on the grains), N."""
+        if not self.sensors:
+            raise RuntimeError("this Engine was built with sensors=False: no wall forces are kept")
+        self._sum_wall(n)
+        s = self.sums.to_numpy()
+        return float(s[0]), float(s[1])
+
+    def diagnostics(self, n: int) -> dict:
+        self._diagnose(n)
+        d = self.diag.to_numpy()
+        ids = self._ids()
+        for k in (D_OVERLAP_I, D_NONFINITE_I, D_OUTSIDE_I):     # slots -> grain ids
+            d[k] = ids[int(d[k])]
+        return {"e_kin": d[D_EK], "e_pot": d[D_EP], "nonfinite": int(d[D_NONFINITE]),
+                "outside": int(d[D_OUTSIDE]), "max_overlap_ratio": d[D_OVERLAP],
+                "max_overlap_grain": int(d[D_OVERLAP_I]), "v_max": d[D_VMAX],
+                "z_top": d[D_ZTOP],
+                "nonfinite_grain": int(d[D_NONFINITE_I]), "outside_grain": int(d[D_OUTSIDE_I]),
+                **self.neighbour_stats()}
+
+    def neighbour_stats(self) -> dict:
+        """Verlet-list counters: rebuilds so far, steps per rebuild, overflow (more pairs within the cutoff
+        than the list holds: the guards stop the run), its capacity in pairs, the most pairs needed so far and
+        the pairs of the last build."""
+        st = self.nl.state.to_numpy()
+        builds = int(st[S_BUILDS])
+        return {"neighbour_rebuilds": builds, "steps": self.steps_done,
+                "neighbour_interval": self.steps_done / builds if builds else float("nan"),
+                "neighbour_overflow": int(st[S_OVERFLOW]), "neighbour_capacity": self.nl.pairs,
+                "neighbour_needed": int(st[S_MAX]), "neighbour_pairs": int(st[S_LAST]),
+                "neighbour_skin": self.nl.skin}
+
+    @ti.kernel
+    def _sum_wall(self, n: ti.i32):
+        """Sums in local f64 accumulators in a serial loop (exact order, any backend: on Vulkan an f64 ``+=`` on a
+        field is an atomic add that rounds the addend to f32, serial loop or not; docs/performance.md)."""
+        for k in range(4):
+            self.sums[k] = 0.0
+        if ti.static(self.sensors):
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                base = ti.f64(0.0)
+                wall = ti.f64(0.0)
+                for i in range(n):
+                    base += self.base_fz[i]
+                    wall += self.wall_fz[i]
+                self.sums[0] = base
+                self.sums[1] = wall
+
+    @ti.kernel
+    def _diagnose(self, n: ti.i32):
+        """Energies, counts and extremes of the first n grains, in one serial loop with local accumulators (see
+        ``_sum_wall``): the same order, the same bits, on every backend."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            e_kin = ti.f64(0.0)
+            e_pot = ti.f64(0.0)
+            nonfinite = ti.f64(0.0)
+            nonfinite_i = ti.f64(0.0)
+            outside = ti.f64(0.0)
+            outside_i = ti.f64(0.0)
+            ovl_max = ti.f64(0.0)
+            ovl_i = ti.f64(0.0)
+            v_max = ti.f64(0.0)
+            z_top = ti.f64(0.0)
+            for i in range(n):
+                xi = self.x[i]
+                vi = self.v[i]
+                m = self.mass[i]
+                ek = 0.5 * m * vi.dot(vi)
+                if ti.static(self.rotation):
+                    wi = self.w[i]
+                    ek += 0.5 * wi.dot(wi) / self.inv_inertia[i]
+                e_kin += ek
+                e_pot += m * (-self.par[P_GZ]) * (xi[2] - self.pos64[1])
+                finite = 1
+                for c in ti.static(range(3)):
+                    if not (ti.abs(xi[c]) < 1e30 and ti.abs(vi[c]) < 1e30):  # NaN compares false
+                        finite = 0
+                if finite == 0:
+                    if nonfinite == 0.0:
+                        nonfinite_i = i
+                    nonfinite += 1.0
+                rho = ti.sqrt(xi[0] * xi[0] + xi[1] * xi[1])
+                if rho > self.pos64[0] or xi[2] < self.pos64[1] - self.radius[i] or xi[2] > self.pos64[2]:
+                    if outside == 0.0:
+                        outside_i = i
+                    outside += 1.0
+                if self.overlap[i] > ovl_max:
+                    ovl_max = self.overlap[i]
+                    ovl_i = i
+                sp = vi.norm()
+                if sp > v_max:
+                    v_max = sp
+                top = xi[2] + self.radius[i]
+                if top > z_top:
+                    z_top = top
+            self.diag[D_EK] = e_kin
+            self.diag[D_EP] = e_pot
+            self.diag[D_NONFINITE] = nonfinite
+            self.diag[D_NONFINITE_I] = nonfinite_i
+            self.diag[D_OUTSIDE] = outside
+            self.diag[D_OUTSIDE_I] = outside_i
+            self.diag[D_OVERLAP] = ovl_max
+            self.diag[D_OVERLAP_I] = ovl_i
+            self.diag[D_VMAX] = v_max
+            self.diag[D_ZTOP] = z_top
