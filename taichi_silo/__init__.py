@@ -1,5 +1,16 @@
 """taichi_silo: a Taichi DEM simulator of grains settling in a vertical tube (the granary / Janssen effect).
 
-Importing the package does not initialise Taichi; ``taichi_silo.runtime.init`` does, once per run.
+    import taichi_silo as ts
+    r = ts.run(ts.load_scene("smoke"), record=False)
+    print(r.fit["m_sat"], r.levels[-1]["m_a_kg"])
+
+``load_scene``, ``list_scenes``, ``run`` and ``Result``: taichi_silo/api.py.  Importing the package does not
+initialise Taichi; ``run`` does (runtime.py, the one place that calls ``ti.init``).
 """
 __version__ = "0.1.0"
+
+from .api import Result, list_scenes, load_scene, run  # noqa: E402
+from .errors import UsageError  # noqa: E402
+from .scene import Scene, SceneError  # noqa: E402
+
+__all__ = ["Result", "Scene", "SceneError", "UsageError", "list_scenes", "load_scene", "run", "__version__"]

@@ -8,48 +8,12 @@ and exits 3 (unstable) or 130 (interrupted).
 from __future__ import annotations
 
 import argparse
-import difflib
-import json
-import os
 import signal
 import sys
 from pathlib import Path
 
-from .scene import SceneError, load_scene
-
-from .errors import EXIT_INTERRUPTED, EXIT_UNSTABLE, EXIT_USAGE, UsageError  # noqa: F401 (re-exported)
-
-
-def scene_dirs() -> list[Path]:
-    dirs = [Path.cwd() / "scenes", Path(__file__).resolve().parent.parent / "scenes"]
-    out = []
-    for d in dirs:
-        if d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
-            out.append(d)
-    return out
-
-
-def available_scenes() -> dict[str, Path]:
-    found = {}
-    for d in scene_dirs():
-        for p in sorted(d.glob("*.toml")):
-            found.setdefault(p.stem, p)
-    return found
-
-
-def resolve_scene(name_or_path: str) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or os.sep in name_or_path or p.exists():
-        if not p.exists():
-            raise UsageError(f"{p}: scene file not found")
-        return p
-    scenes = available_scenes()
-    if name_or_path in scenes:
-        return scenes[name_or_path]
-    close = difflib.get_close_matches(name_or_path, list(scenes), n=3)
-    hint = f"; did you mean {', '.join(close)}?" if close else ""
-    raise UsageError(f"unknown scene {name_or_path!r}{hint} (python -m taichi_silo list shows "
-                     f"{len(scenes)} scenes; a path to a .toml file also works)")
+from .errors import EXIT_INTERRUPTED, EXIT_UNSTABLE, EXIT_USAGE, UsageError
+from .scene import SceneError, available_scenes, load_scene, resolve_scene, scene_overrides  # noqa: F401
 
 
 def _positive_int(text: str) -> int:
@@ -82,11 +46,6 @@ def _add_set(parser):
                         help="override a scene key for this run (repeatable), e.g. --set time.dt=5e-6 "
                              "--set fill.base_reading=mobilised --set materials.soybean.friction=0.3; the "
                              "summary's provenance holds the effective scene")
-
-
-def scene_overrides(items) -> dict:
-    from .scene import parse_override
-    return dict(parse_override(i) for i in items or [])
 
 
 def _add_studies(sub):
@@ -173,7 +132,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_list(args) -> int:
-    for name, path in available_scenes().items():
+    scenes = available_scenes()
+    if not scenes:
+        print("no scenes found; looked in " + ", ".join(str(d) for d in (
+            Path.cwd() / "scenes", Path(__file__).resolve().parent / "scenes")) + " (a path to a .toml file also "
+              "works with `scene`)", file=sys.stderr)
+        return 0
+    for name, path in scenes.items():
         try:
             desc = load_scene(path).scene.description
         except SceneError as err:
@@ -204,82 +169,50 @@ def cmd_check(args) -> int:
 
 
 def _prepare_out(out: Path) -> Path:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise UsageError(f"--out {out}: cannot write there ({err.strerror or err})") from None
-    return out
+    from .api import prepare_out
+    return prepare_out(out)
 
 
 def cmd_scene(args) -> int:
-    from . import runtime
-    from .guards import StepTooLarge, check_timestep
-    from .model import Model
-    path = resolve_scene(args.scene)
-    scene = load_scene(path, scene_overrides(args.overrides))
-    if args.quality != "balanced":      # preset values relative to the scene (with the user's --set), then --set
+    """Parse, then ``api.run``; the signals (Ctrl-C, SIGTERM: stop cleanly, keep what was measured) and the exit
+    codes are the CLI's."""
+    from . import api
+    from .protocol import StopRequest
+    scene = api.load_scene(args.scene, scene_overrides(args.overrides))
+    if args.quality != "balanced":
         from .quality import preset_overrides
-        user = scene_overrides(args.overrides)
-        preset = preset_overrides(scene, args.quality, args.seed, explicit=user)
-        scene = load_scene(path, {**preset, **user})
+        preset = preset_overrides(scene, args.quality, args.seed, explicit=scene_overrides(args.overrides))
         print(f"taichi_silo: --quality {args.quality}: " + ", ".join(f"{k} = {v:g}" for k, v in preset.items()),
               file=sys.stderr)
+        scene = api.load_scene(args.scene, scene_overrides(args.overrides), quality=args.quality, seed=args.seed)
     out = _prepare_out(args.out or Path("out") / scene.name)
-    model = Model.from_scene(scene, args.seed)
-    try:
-        warnings = check_timestep(model, scene.time.dt, str(path))
-    except StepTooLarge as err:
-        raise UsageError(str(err)) from None
-    for w in warnings:
-        print(f"warning: {w}", file=sys.stderr)
-    from .guards import timestep_report
-    from .output import provenance, write_outputs
-    from .protocol import FillRun, Interrupted, RunResult, StopRequest
-
     stop = StopRequest()
 
     def _signal(signum, frame):
         stop("interrupted by the user (Ctrl-C)" if signum == signal.SIGINT
              else f"stopped by signal {signal.Signals(signum).name}")
     old = {sig: signal.signal(sig, _signal) for sig in (signal.SIGTERM, signal.SIGINT)}
-    prov = provenance(scene, None, args.seed, {"quality": args.quality})
-    rrd = None
-    try:
-        info = runtime.init(args.arch, args.precision, cpu_threads=args.threads)
-        from .engine import Engine
-        from .progress import Progress
-        prov = provenance(scene, info, args.seed, {"quality": args.quality})
-        observers = [Progress(enabled=not args.quiet)]
-        if not args.no_record and scene.output.record:
-            rrd = out / f"{scene.name}.rrd"
-        if rrd is not None or args.connect is not None:
-            from .record import Recorder, default_record_every
-            every = args.record_every or scene.output.record_every or default_record_every(scene)
-            observers.append(Recorder(rrd, scene, model, every, connect=args.connect, provenance=prov))
-        engine = Engine(model)
-        run = FillRun(scene, engine, model, seed=args.seed, observers=observers, stop=stop)
+
+    def _ready(model, info):
         print(f"taichi_silo: {scene.name}: {model.capacity} grains in {scene.fill.batch_count}-grain batches, "
               f"dt {scene.time.dt:g} s, {info.arch} {info.precision}, seed {args.seed} -> {out}/",
               file=sys.stderr)
         for sig in old:                   # take the signals back from anything that installed its own
             signal.signal(sig, _signal)
-        result = run.run()
-    except (Interrupted, KeyboardInterrupt) as err:   # during Taichi start-up or compilation
-        result = RunResult(status="interrupted",
-                           reason=f"{err or 'interrupted by the user (Ctrl-C)'} before the first step")
+    try:
+        r = api.run(scene, seed=args.seed, out=out, record=not args.no_record, arch=args.arch,
+                    precision=args.precision, threads=args.threads, progress=not args.quiet, stop=stop,
+                    record_every=args.record_every, connect=args.connect,
+                    extra_provenance={"quality": args.quality}, on_ready=_ready)
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    doc = write_outputs(out, scene, result, prov, timestep_report(model, scene.time.dt))
-    print_summary(doc, out, rrd)
-    if result.status == "unstable":
-        print(f"taichi_silo: {result.reason}", file=sys.stderr)
+    print_summary(r.summary, out, r.recording)
+    if r.status == "unstable":
+        print(f"taichi_silo: {r.reason}", file=sys.stderr)
         return EXIT_UNSTABLE
-    if result.status == "interrupted":
-        print(f"taichi_silo: {result.reason}; {len(result.levels)} levels kept", file=sys.stderr)
+    if r.status == "interrupted":
+        print(f"taichi_silo: {r.reason}; {len(r.levels)} levels kept", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
 

@@ -99,7 +99,7 @@ class Recorder:
             try:
                 live_sink = rr.GrpcSink(connect) if connect else rr.GrpcSink()
             except RuntimeError as err:  # a malformed URL: a user error, one line, exit 2
-                from .cli import UsageError
+                from .errors import UsageError
                 raise UsageError(f"--connect {connect}: {err} (e.g. rerun+http://127.0.0.1:9876/proxy)") from None
         rid = uuid.uuid4().hex
         bp = self.blueprint(rrb)

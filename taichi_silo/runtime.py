@@ -73,7 +73,7 @@ def default_threads(note: bool = True) -> int:
 
     The engine's step loop (engine.py ``_steps_team``) has its threads wait for each other twice a step; a core
     that another process holds makes every wait last a time slice: the README's scene ran 179 s on two threads
-    with one core busy, 85 s on one thread, 70 s on two threads alone (docs/performance.md, sixth round).  So
+    with one core busy, 85 s on one thread, 70 s on two threads alone (docs/performance.md).  So
     with k other tasks running on C cores this takes C - k threads (at least 1) and says so on stderr;
     ``--threads`` or TAICHI_SILO_THREADS overrides it."""
     cores = os.cpu_count() or 1

@@ -1,261 +1,27 @@
 """Scene files: TOML -> frozen, validated dataclasses.
 
-Contract: ``load_scene(path)`` returns a ``Scene`` or raises ``SceneError`` whose message is one line that
-names the file, the key and the value and says what is allowed.  The dataclasses below are the schema: each
-field carries its unit, default and documentation in ``metadata``, and docs/scenes.md is written from them
-(``python -m taichi_silo keys``), so the file format, its validation and its docs cannot drift apart.
-Values are SI (m, kg, s, Pa, N/m).  Cross-field checks (grains wider than the tube, a fill that does not
-fit, an effect that needs another) live in ``_check_scene``.
+Contract: ``load_scene(path)`` returns a ``Scene`` (schema.py: the dataclasses, their units, defaults and
+checks) or raises ``SceneError`` whose message is one line that names the file, the key and the value and says
+what is allowed.  ``parse_override`` / ``apply_overrides``: ``--set TABLE.KEY=VALUE``.  Cross-field checks
+(grains wider than the tube, a fill that does not fit, an effect that needs another) live in ``_check_scene``.
+Scene lookup by name: ``scene_dirs``, ``available_scenes``, ``resolve_scene``.
 """
 from __future__ import annotations
 
 import difflib
 import math
 import sys
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import MISSING, fields, replace
 from pathlib import Path
 from typing import Any
+
+from .schema import (PAIR_NAMES, TABLES, Contact, Effects, Fill, Grains, Material, Output, Pair,  # noqa: F401
+                     Pairs, Scene, SceneError, SceneInfo, Silo, Time)
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
-
-REQUIRED = MISSING
-
-
-class SceneError(ValueError):
-    """A scene that cannot be run.  ``str(err)`` is the one-line message shown to the user."""
-
-
-def _positive(v):
-    return v > 0, "must be > 0"
-
-
-def _nonneg(v):
-    return v >= 0, "must be >= 0"
-
-
-def _unit_interval_open_closed(v):
-    return 0 < v <= 1, "must be in (0, 1]"
-
-
-def _fraction(v):
-    return 0 < v < 1, "must be in (0, 1)"
-
-
-def _poisson(v):
-    return -1 < v < 0.5, "must be in (-1, 0.5)"
-
-
-def _skin(v):
-    return 0 <= v <= 1, "must be in [0, 1] (a fraction of the largest grain diameter)"
-
-
-def key(default=REQUIRED, unit="", doc="", check=None, choices=None, kind=None):
-    """A schema entry: a dataclass field whose metadata says how to validate and document it."""
-    md = {"unit": unit, "doc": doc, "check": check, "choices": choices, "kind": kind}
-    if default is REQUIRED:
-        return field(metadata=md)
-    return field(default=default, metadata=md)
-
-
-@dataclass(frozen=True)
-class SceneInfo:
-    name: str = key("", doc="scene name (default: the file name without .toml)")
-    description: str = key("", doc="one line shown by `python -m taichi_silo list`")
-    sources: str = key("", doc="where the values come from; which are measured and which assumed")
-
-
-@dataclass(frozen=True)
-class Silo:
-    diameter: float = key(unit="m", doc="inner diameter of the tube", check=_positive)
-    height: float = key(unit="m", doc="height of the tube above the base plate; grains must stay inside",
-                        check=_positive)
-    wall_material: str = key(doc="material of the side wall (a [materials.NAME] table)")
-    base_material: str = key("", doc="material of the base plate (default: wall_material)")
-
-
-@dataclass(frozen=True)
-class Grains:
-    material: str = key(doc="grain material (a [materials.NAME] table)")
-    diameter: float = key(0.0, unit="m", doc="diameter of monodisperse grains (or give diameter_min and "
-                          "diameter_max)", check=_nonneg)
-    diameter_min: float = key(0.0, unit="m", doc="smallest diameter of a uniform size distribution",
-                              check=_nonneg)
-    diameter_max: float = key(0.0, unit="m", doc="largest diameter of a uniform size distribution",
-                              check=_nonneg)
-    count: int = key(0, doc="number of grains to fill (or give fill_mass)", check=_nonneg)
-    fill_mass: float = key(0.0, unit="kg", doc="mass to fill; the count is fill_mass / grain mass, rounded "
-                           "up (or give count)", check=_nonneg)
-
-
-@dataclass(frozen=True)
-class Material:
-    density: float = key(unit="kg/m^3", doc="particle density (solid, not bulk)", check=_positive)
-    youngs_modulus: float = key(unit="Pa", doc="Young's modulus E", check=_positive)
-    poisson_ratio: float = key(0.3, doc="Poisson ratio nu (Hertz-Mindlin and E* only)", check=_poisson)
-    restitution: float = key(0.5, doc="coefficient of restitution e against a like material",
-                             check=_unit_interval_open_closed)
-    friction: float = key(0.5, doc="sliding friction coefficient mu against a like material", check=_nonneg)
-    rolling_friction: float = key(0.0, doc="rolling friction mu_r (used when rolling_resistance is on)",
-                                  check=_nonneg)
-
-
-@dataclass(frozen=True)
-class Pair:
-    """Overrides for one contact pair; a value left at -1 comes from the mixing rule."""
-    restitution: float = key(-1.0, doc="pair restitution (default: geometric mean of the two materials')")
-    friction: float = key(-1.0, doc="pair friction (default: geometric mean of the two materials')")
-    rolling_friction: float = key(-1.0, doc="pair rolling friction (default: geometric mean)")
-
-
-@dataclass(frozen=True)
-class Contact:
-    law: str = key("linear", doc="normal contact law: linear (spring-dashpot, the study's model) or hertz "
-                   "(Hertz-Mindlin with Tsuji damping: stiffness from youngs_modulus and poisson_ratio of both "
-                   "materials, E* and G*; stiffness_rule, k_n, k_t_ratio and tangential_damping_ratio are then "
-                   "unused)", choices=("linear", "hertz"))
-    stiffness_rule: str = key("E_d", doc="how k_n follows from E: E_d (k_n = E*d, d the mean diameter of "
-                              "the pair, a wall counts as the grain's own d), E_r (k_n = E*d/2), or given "
-                              "(use k_n)", choices=("E_d", "E_r", "given"))
-    k_n: float = key(0.0, unit="N/m", doc="normal stiffness when stiffness_rule = given", check=_nonneg)
-    k_t_ratio: float = key(2.0 / 7.0, doc="tangential stiffness k_t / k_n (2/7 matches the normal and "
-                           "tangential periods of a sphere; the LAMMPS default)", check=_positive)
-    tangential_damping_ratio: float = key(0.5, doc="tangential dashpot eta_t / eta_n (LAMMPS default 0.5)",
-                                          check=_nonneg)
-    neighbour_skin: float = key(0.1, unit="d_max", doc="Verlet-list skin as a fraction of the largest grain "
-                                "diameter: each grain lists the grains within r_i + r_j + skin, and the list is "
-                                "rebuilt when any grain has moved skin/2 since the last build, so the skin trades "
-                                "cost only, never accuracy (0 = rebuild whenever a grain moves; "
-                                "docs/performance.md)", check=_skin)
-
-
-@dataclass(frozen=True)
-class Effects:
-    """Which physics the engine compiles (docs/effects.md).  Normal contact between grains and with the walls
-    is always on; its law is [contact] law.  An effect switched off generates no code and no memory."""
-    gravity: bool = key(True, doc="gravity g = 9.81 m/s^2 along -z")
-    grain_friction: bool = key(True, doc="tangential spring-dashpot with Coulomb limit and contact history "
-                               "between grains (coefficient: [pairs.grain_grain] friction)")
-    wall_friction: bool = key(True, doc="tangential friction with history on the side wall (coefficient: "
-                              "[pairs.grain_wall] friction); off: the wall friction values are ignored")
-    base_friction: bool = key(True, doc="tangential friction with history on the base plate (coefficient: "
-                              "[pairs.grain_base] friction)")
-    rotation: bool = key(True, doc="grain rotation (needed by any friction and by rolling_resistance; "
-                         "allocated only when one of them is on)")
-    rolling_resistance: bool = key(False, doc="elastic-plastic rolling resistance (Ai et al. 2011 type C: "
-                                   "rolling spring k_t R*^2, limit |M_r| <= mu_r R* F_n; coefficient: "
-                                   "rolling_friction); needs rotation")
-    attraction_cap: float = key(0.0, unit="N", doc="largest attractive (pulling) normal force a damped contact "
-                                "may exert at its end; 0 clamps F_n >= 0 (no attraction)", check=_nonneg)
-    air_drag: float = key(0.0, unit="1/s", doc="background drag F = -air_drag m v on every grain (0 = off)",
-                          check=_nonneg)
-
-
-@dataclass(frozen=True)
-class Time:
-    dt: float = key(unit="s", doc="time step", check=_positive)
-
-
-@dataclass(frozen=True)
-class Fill:
-    batch_count: int = key(doc="grains poured per batch (one fill level per batch)", check=_positive)
-    pour_height: float = key(0.02, unit="m", doc="gap between the top of the settled column and the lowest "
-                             "grain of a new batch", check=_nonneg)
-    pour_speed: float = key(0.0, unit="m/s", doc="initial downward speed of poured grains", check=_nonneg)
-    settle_ratio: float = key(1e-5, doc="a batch is settled when E_kin / E_pot falls below this",
-                              check=_positive)
-    settle_min_time: float = key(0.05, unit="s", doc="least simulated time per batch before the settling "
-                                 "test is applied (the fall time is added)", check=_nonneg)
-    settle_max_time: float = key(3.0, unit="s", doc="most simulated time per batch; a batch that does not "
-                                 "settle by then is flagged unsettled in the table", check=_positive)
-    average_window: float = key(0.02, unit="s", doc="the base force is averaged over this window after "
-                                "settling", check=_positive)
-    sample_every: int = key(10, unit="steps", doc="base-force sampling interval inside the window",
-                            check=_positive)
-    check_every: int = key(200, unit="steps", doc="interval of the settling test and run-time guards",
-                           check=_positive)
-    base_reading: str = key("as_poured", doc="as_poured: a rigid base read after settling; mobilised: after "
-                            "settling, the base is lowered by base_drop at base_drop_speed (as a balance's "
-                            "platform sinks), the column settles again, then the base is read (PHYSICS.md "
-                            "section 7)", choices=("as_poured", "mobilised"))
-    base_drop: float = key(0.0, unit="m", doc="how far the base is lowered per level when mobilised (0 = 5 % of "
-                           "the mean grain diameter)", check=_nonneg)
-    base_drop_speed: float = key(0.005, unit="m/s", doc="speed at which the base is lowered when mobilised",
-                                 check=_positive)
-
-
-@dataclass(frozen=True)
-class Output:
-    record: bool = key(True, doc="write a rerun recording NAME.rrd")
-    record_every: float = key(0.0, unit="s", doc="simulated time between recorded frames (0 = about 200 frames "
-                              "per run; --record-every overrides)", check=_nonneg)
-
-
-@dataclass(frozen=True)
-class Pairs:
-    grain_grain: Pair = field(default_factory=Pair)
-    grain_wall: Pair = field(default_factory=Pair)
-    grain_base: Pair = field(default_factory=Pair)
-
-
-@dataclass(frozen=True)
-class Scene:
-    scene: SceneInfo
-    silo: Silo
-    grains: Grains
-    materials: dict
-    contact: Contact
-    pairs: Pairs
-    effects: Effects
-    time: Time
-    fill: Fill
-    output: Output
-    path: str = ""
-    text: str = ""
-
-    @property
-    def name(self) -> str:
-        return self.scene.name
-
-    @property
-    def d_mean(self) -> float:
-        g = self.grains
-        return g.diameter if g.diameter > 0 else 0.5 * (g.diameter_min + g.diameter_max)
-
-    @property
-    def d_max(self) -> float:
-        g = self.grains
-        return g.diameter if g.diameter > 0 else g.diameter_max
-
-    @property
-    def d_min(self) -> float:
-        g = self.grains
-        return g.diameter if g.diameter > 0 else g.diameter_min
-
-    @property
-    def grain_material(self) -> Material:
-        return self.materials[self.grains.material]
-
-    def mean_grain_mass(self) -> float:
-        """Mean mass of a grain: for a uniform diameter distribution, <d^3> = (b^4 - a^4) / (4 (b - a))."""
-        a, b = self.d_min, self.d_max
-        d3 = a ** 3 if b == a else (b ** 4 - a ** 4) / (4 * (b - a))
-        return self.grain_material.density * math.pi / 6 * d3
-
-    @property
-    def grain_count(self) -> int:
-        g = self.grains
-        if g.count > 0:
-            return g.count
-        return int(math.ceil(g.fill_mass / self.mean_grain_mass()))
-
-
-TABLES = {"scene": SceneInfo, "silo": Silo, "grains": Grains, "contact": Contact, "effects": Effects,
-          "time": Time, "fill": Fill, "output": Output}
-PAIR_NAMES = tuple(f.name for f in fields(Pairs))
-
 
 def _fmt(v: Any) -> str:
     return repr(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else str(v)
@@ -363,6 +129,50 @@ def load_scene(path: str | Path, overrides: dict | None = None) -> Scene:
     return parse_scene(text, str(p), overrides)
 
 
+def scene_dirs() -> list[Path]:
+    """Where scene names are looked up, in order: ./scenes, the scenes installed with the package (the
+    top-level scenes/ folder, shipped as package data ``taichi_silo/scenes``), and the source tree's scenes/
+    (an editable install)."""
+    here = Path(__file__).resolve().parent
+    dirs = [Path.cwd() / "scenes", here / "scenes", here.parent / "scenes"]
+    out = []
+    for d in dirs:
+        if d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
+            out.append(d)
+    return out
+
+
+def available_scenes() -> dict[str, Path]:
+    """{name: path} of every scene file found in ``scene_dirs()`` (the first of a name wins)."""
+    found = {}
+    for d in scene_dirs():
+        for p in sorted(d.glob("*.toml")):
+            found.setdefault(p.stem, p)
+    return found
+
+
+def resolve_scene(name_or_path: str | Path) -> Path:
+    """A scene name (``available_scenes``) or a path to a .toml file -> the file; SceneError if neither."""
+    import os
+    text = str(name_or_path)
+    p = Path(text)
+    if p.suffix == ".toml" or os.sep in text or p.exists():
+        if not p.exists():
+            raise SceneError(f"{p}: scene file not found")
+        return p
+    scenes = available_scenes()
+    if text in scenes:
+        return scenes[text]
+    if not scenes:
+        where = ", ".join(str(d) for d in (Path.cwd() / "scenes", Path(__file__).resolve().parent / "scenes"))
+        raise SceneError(f"unknown scene {text!r}: no scenes found (looked in {where}); a path to a .toml "
+                         f"file also works")
+    close = difflib.get_close_matches(text, list(scenes), n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else ""
+    raise SceneError(f"unknown scene {text!r}{hint} (python -m taichi_silo list shows "
+                     f"{len(scenes)} scenes; a path to a .toml file also works)")
+
+
 def parse_override(item: str) -> tuple[str, Any]:
     """``"time.dt=5e-6"`` -> ``("time.dt", 5e-06)``: the value is read as a TOML value (number, bool, string,
     array), a bare word as a string (``contact.law=hertz``)."""
@@ -377,6 +187,11 @@ def parse_override(item: str) -> tuple[str, Any]:
     except tomllib.TOMLDecodeError:
         v = raw
     return k, v
+
+
+def scene_overrides(items) -> dict:
+    """{"table.key": value} from ``--set TABLE.KEY=VALUE`` strings."""
+    return dict(parse_override(i) for i in items or [])
 
 
 def apply_overrides(data: dict, overrides: dict, file: str) -> dict:

@@ -29,3 +29,18 @@ def ti_f32():
 
 def scene_text(name: str) -> str:
     return (SCENES / f"{name}.toml").read_text()
+
+
+@pytest.fixture(scope="session")
+def poured():
+    """200 grains of 4 mm poured in two batches into a 25 mm tube and settled (about 3 s on 2 cores)."""
+    from taichi_silo import runtime
+    from taichi_silo.protocol import FillRun
+    from helpers import PACK, engine_for, make_scene
+    runtime.init("cpu", "f64")
+    scene = make_scene(**PACK)
+    model, engine = engine_for(scene)
+    res = FillRun(scene, engine, model).run()
+    assert res.status == "complete", res.reason
+    n = model.capacity
+    return {"x": engine.positions(n), "v": engine.velocities(n), "w": engine.spins(n), "n": n}

@@ -113,3 +113,14 @@ def test_smoke_scene_through_the_cli(tmp_path):
     for k in ("taichi", "numpy", "rerun_sdk", "arch", "precision", "seed", "git_commit", "scene_text"):
         assert k in prov
     assert prov["scene_text"] == (SCENES / "smoke.toml").read_text()
+
+
+@pytest.mark.parametrize("path", sorted(SCENES.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_scene_states_its_effects(path):
+    """A reader sees what a scene simulates: every [effects] key is written in the file, none left to defaults."""
+    import tomllib
+    from dataclasses import fields
+    from taichi_silo.scene import Effects
+    data = tomllib.loads(path.read_text())
+    assert "effects" in data, f"{path.name}: no [effects] table"
+    assert set(data["effects"]) == {f.name for f in fields(Effects)}

@@ -43,7 +43,7 @@ def test_a_backend_asked_for_by_name_that_is_absent_is_a_one_line_usage_error(mo
 
 def test_default_threads_leave_the_cores_other_processes_hold(monkeypatch, capsys):
     """Without --threads, a run takes the cores that other running tasks leave free (the step loop's threads
-    wait for each other: one busy core slowed a two-thread run 2x, docs/performance.md sixth round), says so,
+    wait for each other: one busy core slowed a two-thread run 2x, docs/performance.md), says so,
     and never takes fewer than one."""
     import os
     import subprocess

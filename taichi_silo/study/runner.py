@@ -76,7 +76,8 @@ class RunSpec:
 
 def _scene_sha1(scene: str) -> str:
     """sha1 of the scene file's text ("" if it cannot be found here, e.g. on a Dask worker)."""
-    from ..cli import UsageError, resolve_scene
+    from ..errors import UsageError
+    from ..scene import resolve_scene
     try:
         return hashlib.sha1(Path(resolve_scene(scene)).read_bytes()).hexdigest()[:12]
     except (UsageError, OSError):

@@ -1,0 +1,151 @@
+"""The Python API: find a scene, load it, run it, read the result.  The CLI and the studies run scenes through
+this, and nothing else orchestrates a run.
+
+    import taichi_silo as ts
+    scene = ts.load_scene("soybean_50mm", {"fill.base_reading": "as_poured"})
+    r = ts.run(scene, seed=1, record=False)
+    print(r.fit["m_sat"], r.levels[-1]["m_a_kg"], r.complete)
+
+Contract
+- ``list_scenes()``: {name: path} of the scenes found (``scene.scene_dirs``: ./scenes, then the scenes
+  installed with the package).
+- ``load_scene(name_or_path, overrides=None, quality="balanced", seed=0)``: a validated, frozen ``Scene``;
+  ``overrides`` maps "table.key" to a value (``--set``); ``quality`` applies a preset of quality.py (fast,
+  balanced = the scene as written, accurate) under the explicit overrides.  Bad input raises UsageError (its
+  subclass SceneError for a scene file) with a one-line message naming the file, the key and the value.
+- ``run(scene, seed=0, out=None, record=True, arch="cpu", precision="f64", threads=None, observers=(),
+  progress=False, stop=None, ...)``: starts Taichi (runtime.py), builds the model and the engine, fills the
+  tube (protocol.py) with the observers (a progress line, the rerun recorder, anything with ``on_start``,
+  ``on_steps``, ``on_level``, ``on_end``), and, if ``out`` is given, writes levels.csv, diagnostics.csv and
+  summary.json there.  Returns a ``Result``.  A run a guard stops, or that ``stop`` (a protocol.StopRequest,
+  set from a signal handler) interrupts, returns normally with ``status`` "unstable" or "interrupted" and the
+  levels measured so far; it is not an exception.
+- One Taichi runtime per process: a second ``run`` re-initialises Taichi (runtime.init), so runs in one process
+  are sequential.  Studies run scenes in parallel as separate processes (study/runner.py).
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import UsageError
+from .scene import Scene, available_scenes, load_scene as _load_file, resolve_scene
+
+__all__ = ["Result", "list_scenes", "load_scene", "run"]
+
+
+@dataclass
+class Result:
+    """What a run gives: the levels table, the Janssen fit, the column diagnostics and the whole summary."""
+    status: str                       # complete | unstable | interrupted
+    reason: str                       # why it stopped, when not complete
+    levels: list                      # one dict per fill level (protocol.LEVEL_COLUMNS)
+    fit: dict                         # the Janssen fit of M_a(M_t) (output.fit_summary); {} below two levels
+    diagnostics: dict                 # the column at the last level (diagnostics.py), per level too
+    summary: dict                     # summary.json's document: protocol, time step, provenance, ...
+    out: Path | None = None           # where the files were written, if anywhere
+    recording: Path | None = None     # the .rrd, if one was written
+    run: object = field(default=None, repr=False)    # the protocol.FillRun (its engine, model and state)
+
+    @property
+    def complete(self) -> bool:
+        return self.status == "complete"
+
+    def table(self) -> dict:
+        """The levels as columns of numpy arrays."""
+        import numpy as np
+        from .protocol import LEVEL_COLUMNS
+        return {c: np.array([lv[c] for lv in self.levels]) for c in LEVEL_COLUMNS}
+
+
+def list_scenes() -> dict[str, Path]:
+    """{name: path} of every scene found (./scenes, then the scenes installed with the package)."""
+    return available_scenes()
+
+
+def load_scene(name_or_path: str | Path, overrides: dict | None = None, quality: str = "balanced",
+               seed: int = 0) -> Scene:
+    """A scene by name or path, with ``overrides`` ({"table.key": value}) and a quality preset applied."""
+    path = resolve_scene(name_or_path)
+    overrides = dict(overrides or {})
+    scene = _load_file(path, overrides)
+    if quality != "balanced":           # preset values relative to the scene (with the overrides), then overrides
+        from .quality import PRESETS, preset_overrides
+        if quality not in PRESETS:
+            raise UsageError(f"quality {quality!r}: allowed {', '.join(PRESETS)}")
+        preset = preset_overrides(scene, quality, seed, explicit=overrides)
+        scene = _load_file(path, {**preset, **overrides})
+    return scene
+
+
+def prepare_out(out: Path) -> Path:
+    """Make ``out`` (and its parents) and check that it can be written; UsageError names it if not."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise UsageError(f"--out {out}: cannot write there ({err.strerror or err})") from None
+    return out
+
+
+def run(scene: Scene | str, seed: int = 0, out: str | Path | None = None, record: bool = True,
+        arch: str = "cpu", precision: str = "f64", threads: int | None = None, observers=(),
+        progress: bool = False, stop=None, record_every: float | None = None, connect: str | None = None,
+        extra_provenance: dict | None = None, on_ready=None) -> Result:
+    """Fill the scene's tube and measure M_a at every level (module docstring).  ``record``: write the rerun
+    recording (to ``out``; no ``out``, no recording); ``connect``: also stream to a viewer at that URL ("" for
+    rerun's default); ``on_ready(model, info)``: called once Taichi is up, before the first step."""
+    from . import runtime
+    from .guards import StepTooLarge, check_timestep, timestep_report
+    from .model import Model
+    from .output import provenance, write_outputs
+    from .protocol import FillRun, Interrupted, RunResult, StopRequest
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    out = prepare_out(out) if out is not None else None
+    model = Model.from_scene(scene, seed)
+    try:
+        warnings = check_timestep(model, scene.time.dt, scene.path)
+    except StepTooLarge as err:
+        raise UsageError(str(err)) from None
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    stop = stop if stop is not None else StopRequest()
+    extra = dict(extra_provenance or {})
+    prov = provenance(scene, None, seed, extra)
+    rrd = None
+    run_ = None
+    try:
+        info = runtime.init(arch, precision, cpu_threads=threads)
+        from .engine import Engine
+        prov = provenance(scene, info, seed, extra)
+        obs = list(observers)
+        if progress:
+            from .progress import Progress
+            obs.insert(0, Progress())
+        if (record and out is not None and scene.output.record) or connect is not None:
+            from .record import Recorder, default_record_every
+            rrd = out / f"{scene.name}.rrd" if (record and out is not None and scene.output.record) else None
+            every = record_every or scene.output.record_every or default_record_every(scene)
+            obs.append(Recorder(rrd, scene, model, every, connect=connect, provenance=prov))
+        engine = Engine(model)
+        run_ = FillRun(scene, engine, model, seed=seed, observers=obs, stop=stop)
+        if on_ready is not None:
+            on_ready(model, info)
+        result = run_.run()
+    except (Interrupted, KeyboardInterrupt) as err:   # during Taichi start-up or compilation
+        result = RunResult(status="interrupted",
+                           reason=f"{err or 'interrupted by the user (Ctrl-C)'} before the first step")
+    ts = timestep_report(model, scene.time.dt)
+    if out is not None:
+        doc = write_outputs(out, scene, result, prov, ts)
+    else:
+        from .output import summary
+        doc = summary(scene, result, prov, ts)
+    return Result(status=result.status, reason=result.reason, levels=list(result.levels), fit=doc["fit"],
+                  diagnostics=doc["diagnostics"], summary=doc, out=out, recording=rrd, run=run_)
