@@ -50,18 +50,23 @@ class BlockScan:
     serial scan, whatever the threads."""
 
     def __init__(self, length: int):
+        self.length = int(length)
+        self.blocks = (self.length + SCAN_BLOCK - 1) // SCAN_BLOCK
         self.sums = ti.field(ti.i32, even(length // SCAN_BLOCK + 2))
 
     @ti.func
     def exclusive(self, cnt: ti.template(), start: ti.template(), n, out: ti.template(), out_i):
         """start[k] := sum of cnt[0 .. k) for k < n; out[out_i] := the sum of all n."""
         nb = (n + SCAN_BLOCK - 1) // SCAN_BLOCK
-        for b in range(nb):
-            acc = 0
-            for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
-                start[k] = acc
-                acc += cnt[k]
-            self.sums[b] = acc
+        # fixed ranges (n <= length) with the run-time bound inside: one GPU thread an entry, not 65,536
+        # (engine/pairs.py ``_pairs``)
+        for b in range(self.blocks):
+            if b < nb:
+                acc = 0
+                for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, n)):
+                    start[k] = acc
+                    acc += cnt[k]
+                self.sums[b] = acc
         ti.loop_config(serialize=True)
         for _ in range(1):
             acc = 0
@@ -70,8 +75,9 @@ class BlockScan:
                 self.sums[b] = acc
                 acc += t
             self.sums[nb] = acc
-        for k in range(n):
-            start[k] += self.sums[k // SCAN_BLOCK]
+        for k in range(self.length):
+            if k < n:
+                start[k] += self.sums[k // SCAN_BLOCK]
         for _ in range(1):
             out[out_i] = self.sums[nb]
 
@@ -85,6 +91,7 @@ class Grid:
         then each cell's ids sorted): for a GPU, where a serial loop is one thread; on the CPU the serial loops
         are faster (module docstring)."""
         self.dims = tuple(int(d) for d in dims)
+        self.capacity = even(capacity)
         self.cell_count_total = self.dims[0] * self.dims[1] * self.dims[2]
         self.parallel = bool(parallel)
         if not geometry_only:
@@ -148,19 +155,25 @@ class Grid:
 
     @ti.func
     def _build_parallel(self, x, n, nz, cells):
-        for c in range(cells):
-            self.count[c] = 0
-            self.fill[c] = 0
-        for i in range(n):
-            c = self.cell_index(self.cell_coords_clamped(x[i], nz))
-            self.cell_of[i] = c
-            ti.atomic_add(self.count[c], 1)
+        """The loops run over fixed ranges (every cell, every grain slot) with the run-time bound inside: one GPU
+        thread an entry, not Taichi's 65,536 of a run-time range (engine/pairs.py ``_pairs``)."""
+        for c in range(self.cell_count_total):
+            if c < cells:
+                self.count[c] = 0
+                self.fill[c] = 0
+        for i in range(self.capacity):
+            if i < n:
+                c = self.cell_index(self.cell_coords_clamped(x[i], nz))
+                self.cell_of[i] = c
+                ti.atomic_add(self.count[c], 1)
         self.scan.exclusive(self.count, self.start, cells, self.start, cells)
-        for i in range(n):
-            c = self.cell_of[i]
-            self.sorted_id[self.start[c] + ti.atomic_add(self.fill[c], 1)] = i
-        for c in range(cells):      # ascending ids within a cell, as the serial scatter leaves them
-            insertion_sort(self.sorted_id, self.start[c], self.count[c])
+        for i in range(self.capacity):
+            if i < n:
+                c = self.cell_of[i]
+                self.sorted_id[self.start[c] + ti.atomic_add(self.fill[c], 1)] = i
+        for c in range(self.cell_count_total):      # ascending ids within a cell, as the serial scatter leaves them
+            if c < cells:
+                insertion_sort(self.sorted_id, self.start[c], self.count[c])
 
     @ti.func
     def _build_serial(self, x, n, nz, cells):

@@ -41,6 +41,10 @@ class PairList:
         self.regions = int(regions)     # CPU: rows filled in one scan, this many id ranges (0: compact)
         self.block = int(block)         # iterations of a parallel loop that Taichi gives one CPU thread
         self.pairs = even(pairs)
+        self.capacity = even(capacity)
+        # off the CPU (compact rows) the rebuild's loops run over every grain slot, a range fixed at compile
+        # time, with i < n inside (engine/pairs.py ``_pairs`` says why)
+        self.fixed = self.regions == 0
         self.skin = float(skin)
         n = even(capacity)
         self.own_start = ti.field(ti.i32, n)
@@ -168,19 +172,21 @@ class PairList:
                       serial: ti.template(), perm: ti.template(), renumbered: ti.template()):
         """Rows one after another in id order: a count pass, the offsets (a scan), the fill."""
         ti.loop_config(serialize=serial)
-        for i in range(n):
-            self.own_cnt[i] = self._scan_owned(i, x, radius, nz, False, 0, 0)
-            self.rcv_cnt[i] = 0
+        for i in range(ti.static(self.capacity) if ti.static(self.fixed) else n):
+            if i < n:
+                self.own_cnt[i] = self._scan_owned(i, x, radius, nz, False, 0, 0)
+                self.rcv_cnt[i] = 0
         self._offsets(self.own_cnt, self.own_start, n, S_LAST)
         if self.state[S_LAST] > self.pairs:
             self.state[S_OVERFLOW] = 1
         ti.loop_config(serialize=serial)
-        for i in range(n):
-            so = self.own_start[i]
-            limit = ti.min(so + self.own_cnt[i], self.pairs)      # the row's end: the next row is another's
-            found = self._fill_row(i, so, limit, x, radius, nz, spring, roll, park_s, park_r, has_spring,
-                                   has_roll, perm, renumbered)
-            self.own_cnt[i] = ti.max(ti.min(found, limit - so), 0)   # fewer only on overflow (flagged)
+        for i in range(ti.static(self.capacity) if ti.static(self.fixed) else n):
+            if i < n:
+                so = self.own_start[i]
+                limit = ti.min(so + self.own_cnt[i], self.pairs)      # the row's end: the next row is another's
+                found = self._fill_row(i, so, limit, x, radius, nz, spring, roll, park_s, park_r, has_spring,
+                                       has_roll, perm, renumbered)
+                self.own_cnt[i] = ti.max(ti.min(found, limit - so), 0)   # fewer only on overflow (flagged)
 
     @ti.func
     def _fill_regions(self, x, radius, n, nz, spring: ti.template(), roll: ti.template(), park_s: ti.template(),
@@ -236,20 +242,21 @@ class PairList:
         owner: the tangential displacement and rolling angle of i relative to j)."""
         self.grid.build(x, n, nz)
         ti.loop_config(serialize=serial)
-        for i in range(n):
-            lo = self.own_start[i]
-            cnt = self.own_cnt[i]
-            self.old_start[i] = lo
-            self.old_cnt[i] = cnt
-            for q in range(lo, lo + cnt):        # park the previous row and its history
-                self.rcv_j[q] = self.pj[q]
-                if ti.static(has_spring):
-                    park_s[q] = spring[q]
-                if ti.static(has_roll):
-                    park_r[q] = roll[q]
-            self.rcv_cnt[i] = 0
-            self.new_cnt[i] = 0               # received entries written so far (the scatter below)
-            self.x_ref[i] = x[i]
+        for i in range(ti.static(self.capacity) if ti.static(self.fixed) else n):
+            if i < n:
+                lo = self.own_start[i]
+                cnt = self.own_cnt[i]
+                self.old_start[i] = lo
+                self.old_cnt[i] = cnt
+                for q in range(lo, lo + cnt):        # park the previous row and its history
+                    self.rcv_j[q] = self.pj[q]
+                    if ti.static(has_spring):
+                        park_s[q] = spring[q]
+                    if ti.static(has_roll):
+                        park_r[q] = roll[q]
+                self.rcv_cnt[i] = 0
+                self.new_cnt[i] = 0               # received entries written so far (the scatter below)
+                self.x_ref[i] = x[i]
         if ti.static(self.regions > 0):
             self._fill_regions(x, radius, n, nz, spring, roll, park_s, park_r, has_spring, has_roll, serial,
                                perm, renumbered)
@@ -265,16 +272,18 @@ class PairList:
             # scatter in flat loops over the slots.  On Vulkan (lavapipe) atomics inside a loop nested in a
             # parallel loop lost increments (docs/performance.md, GPU backends); in a flat loop none were lost.
             ti.loop_config(serialize=serial)
-            for q in range(ti.min(self.state[S_LAST], self.pairs)):
-                ti.atomic_add(self.rcv_cnt[self.pj[q]], 1)
+            for q in range(self.pairs):
+                if q < self.state[S_LAST]:
+                    ti.atomic_add(self.rcv_cnt[self.pj[q]], 1)
         self._offsets(self.rcv_cnt, self.rcv_start, n, S_RCV)
         if ti.static(self.regions == 0):
             ti.loop_config(serialize=serial)
-            for q in range(ti.min(self.state[S_LAST], self.pairs)):
-                j = self.pj[q]
-                c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
-                self.rcv_j[c] = self.pi[q]
-                self.rcv_p[c] = q
+            for q in range(self.pairs):
+                if q < self.state[S_LAST]:
+                    j = self.pj[q]
+                    c = self.rcv_start[j] + ti.atomic_add(self.new_cnt[j], 1)
+                    self.rcv_j[c] = self.pi[q]
+                    self.rcv_p[c] = q
         else:
             ti.loop_config(serialize=serial)
             for i in range(n):
@@ -285,20 +294,22 @@ class PairList:
                     self.rcv_j[c] = i
                     self.rcv_p[c] = lo + k
         ti.loop_config(serialize=serial)
-        for i in range(n):       # received part in ascending owner id (its pair position moves along)
-            lo = self.rcv_start[i]
-            for a in range(1, self.rcv_cnt[i]):
-                vj = self.rcv_j[lo + a]
-                vp = self.rcv_p[lo + a]
-                b = a - 1
-                while b >= 0:
-                    if self.rcv_j[lo + b] <= vj:
-                        break
-                    self.rcv_j[lo + b + 1] = self.rcv_j[lo + b]
-                    self.rcv_p[lo + b + 1] = self.rcv_p[lo + b]
-                    b -= 1
-                self.rcv_j[lo + b + 1] = vj
-                self.rcv_p[lo + b + 1] = vp
+        # received part in ascending owner id (its pair position moves along)
+        for i in range(ti.static(self.capacity) if ti.static(self.fixed) else n):
+            if i < n:
+                lo = self.rcv_start[i]
+                for a in range(1, self.rcv_cnt[i]):
+                    vj = self.rcv_j[lo + a]
+                    vp = self.rcv_p[lo + a]
+                    b = a - 1
+                    while b >= 0:
+                        if self.rcv_j[lo + b] <= vj:
+                            break
+                        self.rcv_j[lo + b + 1] = self.rcv_j[lo + b]
+                        self.rcv_p[lo + b + 1] = self.rcv_p[lo + b]
+                        b -= 1
+                    self.rcv_j[lo + b + 1] = vj
+                    self.rcv_p[lo + b + 1] = vp
         self.state[S_BUILDS] += 1
         self.state[S_NEED] = 0
 

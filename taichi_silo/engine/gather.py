@@ -18,15 +18,16 @@ from .layout import GB, GW, H_BASE, H_WALL, P_DRAG, P_GX, P_GY, P_GZ, P_KNA, P_K
 
 class Gather:
     @ti.func
-    def _gather_integrate(self, n, dt, serial: ti.template(), keep, p):
-        """Pass 2: each grain adds the negated forces of the pairs it receives (in ascending owner id), then
-        the side wall and the base, and integrates (``keep``: see ``_gather_one``)."""
+    def _gather_integrate(self, n, dt, keep, p):
+        """Pass 2 of the one-launch step: each grain below n adds the negated forces of the pairs it receives (in
+        ascending owner id), then the side wall and the base, and integrates (``keep``: see ``_gather_one``).
+        Over a fixed range, as pairs.py ``_pairs``."""
         big_r = self.pos64[0]
         z_base = self.pos64[1]
         gz = self.par[P_GZ]
-        ti.loop_config(serialize=serial)
-        for i in range(n):
-            self._gather_one(i, dt, big_r, z_base, gz, keep, p)
+        for i in range(self.capacity):
+            if i < n:
+                self._gather_one(i, dt, big_r, z_base, gz, keep, p)
 
     @ti.func
     def _gather_one(self, i, dt, big_r, z_base, gz, keep, p):

@@ -70,18 +70,17 @@ class Pairs:
         return k_t
 
     @ti.func
-    def _pairs(self, n, dt, serial: ti.template(), p):
-        """Pass 1: each grain evaluates the pairs it owns, keeps their forces in the pair slots, and sums them
-        (with their torques) as the first part of its own force."""
+    def _pairs(self, n, dt, p):
+        """Pass 1 of the one-launch step (schedules.py ``_step``): each grain below n evaluates the pairs it owns,
+        keeps their forces in the pair slots, and sums them (with their torques) as the first part of its own
+        force.  The loop runs over every slot of the engine, a range fixed at compile time, with ``i < n`` inside:
+        off the CPU a loop over a run-time range launches 65,536 threads (Taichi's SPIR-V grid-stride loop), and
+        on Vulkan's software device every one of them ran the whole body (300 grains' pass 2 took 15 ms there);
+        a fixed range launches one thread a slot."""
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
-        if ti.static(self.lanes and serial):     # one thread: lane scratch 0
-            ti.loop_config(serialize=True)
-            for _ in range(1):
-                self._pairs_lanes(0, n, dt, kna, knb, 0, self.nlanes, p)
-        else:
-            ti.loop_config(serialize=serial)
-            for i in range(n):
+        for i in range(self.capacity):
+            if i < n:
                 self._pair_one(i, dt, kna, knb, p)
 
     @ti.func

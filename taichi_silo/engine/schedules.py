@@ -80,11 +80,11 @@ class Schedules:
             self.team[T_DONE] = 0
         self.team[T_GO] = 1 - self.nl.state[S_NEED]
         m = n * self.team[T_GO]
-        self._pairs(m, dt, serial, 0)
-        self._gather_integrate(m, dt, serial, 1, 0)
-        ti.loop_config(serialize=serial)
-        for i in range(m):      # the step's positions, from the buffer pass 2 wrote (see _xr)
-            self.x[i] = self.x_old[i]
+        self._pairs(m, dt, 0)
+        self._gather_integrate(m, dt, 1, 0)
+        for i in range(self.capacity):      # the step's positions, from the buffer pass 2 wrote (see _xr)
+            if i < m:
+                self.x[i] = self.x_old[i]
         self.team[T_DONE] += self.team[T_GO]
 
     @ti.kernel
