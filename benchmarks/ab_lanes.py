@@ -35,7 +35,8 @@ def main():
         engs = {}
         for lanes in variants:
             E.LANES = lanes              # frozen into the engine at construction
-            e = E.Engine(model)
+            from taichi_silo.engine import Engine
+            e = Engine(model)
             e.set_state(x, v, w)
             e.set_active_height(float(x[:, 2].max()) + 0.02)
             e.step(n, 1e-5, 20)

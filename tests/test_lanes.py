@@ -30,7 +30,8 @@ def pour(monkeypatch, lanes, law="linear", cap=1024, serial=False, n=400, steps=
     t = make_scene(n=n, D=0.03, H=0.2, d_min=0.003, d_max=0.005, dt=1e-5, e=0.5).text
     scene = parse_scene(t, "lanes.toml")
     scene = replace(scene, contact=replace(scene.contact, law=law, neighbour_skin=0.1))
-    eng = E.Engine(Model.from_scene(scene, seed))
+    from taichi_silo.engine import Engine
+    eng = Engine(Model.from_scene(scene, seed))
     eng.serial_below = 1 << 30 if serial else 0       # one thread's loop, or the team loop of both threads
     rng = np.random.default_rng(seed)
     g = np.arange(-0.0115, 0.0116, SPACING)

@@ -4,14 +4,15 @@ Off the CPU the engine runs one launch a step of parallel loops and rebuilds its
 (engine.py ``_step``, neighbours.py compact rows, grid.py parallel binning).  On Vulkan those loops go through
 SPIR-V with a GPU's semantics, where three defects hid that the CPU-run tests of that path could not see
 (docs/performance.md, GPU backends): atomics in loops nested in a parallel loop lost increments (the received
-pair counts), a u8 field's stores overwrote an f64 field's low word (a grain's mass), and f64 ``+=`` on a field
-rounded the addend to f32 (the base-force and energy sums).  These tests hold the path to the CPU's answers:
+pair counts), fields of an odd number of 4-byte elements (and a u8 field) misplaced their neighbours' data (a
+grid dimension, a grain's mass), and f64 ``+=`` on a field rounded the addend to f32 (the base-force and energy
+sums).  These tests hold the path to the CPU's answers:
 the list against brute force at many sizes, one step's forces against the CPU's to round-off, closed-form
 collisions, the frictionless column, and the smoke scene's pour in both precisions.
 
 Skipped, with the reason, where Taichi finds no Vulkan device (``apt-get install mesa-vulkan-drivers`` gives the
-software one; .ci/run installs it).  lavapipe is several times slower than the CPU backend: the scenes here are
-small, and nothing is timed.
+software one; .ci/run installs it).  lavapipe is a CPU emulating a GPU, a few times slower than the CPU backend
+(the smoke scene about 30 s against 12 s): the scenes here are small, and nothing is timed.
 """
 import json
 import math
