@@ -6,7 +6,8 @@ first on PYTHONPATH (e.g. a `git worktree` of the old commit), alternating, and 
     PYTHONPATH=/path/to/old python benchmarks/ab_engine.py --threads 1 --n 2000,10000,50000
     python benchmarks/ab_engine.py --threads 1 --n 2000,10000,50000
 
-Needs /tmp/bench_lmp (made by `benchmarks/bench_throughput.py --packings dense`).  Steps per block: 3e6 / N, best
+Dense needs /tmp/bench_lmp (made by `benchmarks/bench_throughput.py --packings dense`); `--packing loose`
+needs nothing.  Steps per block: 3e6 / N, best
 of three blocks; the kinetic energy at the end is printed so that a change of physics shows.
 """
 import argparse
@@ -26,6 +27,8 @@ def main():
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--skin", default=None, help="[contact] neighbour_skin (fraction of d)")
     ap.add_argument("--lmp-root", default="/tmp/bench_lmp")
+    ap.add_argument("--packing", default="dense", choices=("dense", "loose"),
+                    help="dense: LAMMPS-settled (needs --lmp-root); loose: the 30 % cloud, made here")
     a = ap.parse_args()
     from taichi_silo import runtime
     runtime.init("cpu", a.precision, cpu_threads=a.threads)
@@ -40,7 +43,7 @@ def main():
         skin_line = f"neighbour_skin = {a.skin}" if a.skin else ""
         scene = parse_scene(B.SCENE.format(D=D, H=H, n=n, E=B.E_YOUNG, skin_line=skin_line), "bench.toml")
         model = Model.from_scene(scene, 1)
-        x, v, w, _ = B.initial_state(n, "dense", Path(a.lmp_root))
+        x, v, w, _ = B.initial_state(n, a.packing, Path(a.lmp_root))
         e = Engine(model)
         e.set_state(x, v, w)
         e.set_active_height(float(x[:, 2].max()) + 0.02)
@@ -55,7 +58,7 @@ def main():
             walls.append((time.perf_counter() - t) / steps * 1e3)
             cpus.append((time.process_time() - c) / steps * 1e3)
         st = e.neighbour_stats()
-        print(f"{where}: n {n} threads {a.threads} {a.precision}: wall {min(walls):.3f} ms/step, "
+        print(f"{where}: {a.packing} n {n} threads {a.threads} {a.precision}: wall {min(walls):.3f} ms/step, "
               f"CPU {min(cpus):.3f} ms/step, rebuilds {st['neighbour_rebuilds']}, "
               f"E_kin {e.diagnostics(n)['e_kin']:.4e} J", flush=True)
 

@@ -7,8 +7,7 @@
 ``load_scene``, ``list_scenes``, ``run`` and ``Result``: taichi_silo/api.py.  Importing the package does not
 initialise Taichi; ``run`` does (runtime.py, the one place that calls ``ti.init``).
 """
-__version__ = "0.1.0"
-
+from ._version import __version__  # noqa: E402
 from .api import Result, list_scenes, load_scene, run  # noqa: E402
 from .errors import UsageError  # noqa: E402
 from .scene import Scene, SceneError  # noqa: E402

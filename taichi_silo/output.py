@@ -80,7 +80,7 @@ def git_commit() -> str:
 
 def provenance(scene, runtime_info, seed: int, extra: dict | None = None) -> dict:
     import taichi
-    from . import __version__
+    from ._version import __version__
     try:
         import rerun
         rr_version = rerun.__version__

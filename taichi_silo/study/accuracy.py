@@ -180,7 +180,7 @@ def _argv_of(args) -> list[str]:
 
 def _write_study_json(root, scene, path, base_ov, settings, args, cmd):
     import platform
-    from .. import __version__
+    from .._version import __version__
     from ..output import git_commit, write_atomic
     doc = {"study": "accuracy", "command": cmd, "scene": scene.name, "scene_path": str(path),
            "base_overrides": base_ov, "seeds": args.seeds, "quality_presets": quality.PRESETS,
