@@ -133,6 +133,9 @@ def run(scene: Scene | str, seed: int = 0, out: str | Path | None = None, record
             rrd = out / f"{scene.name}.rrd" if (record and out is not None and scene.output.record) else None
             every = record_every or scene.output.record_every or default_record_every(scene)
             obs.append(Recorder(rrd, scene, model, every, connect=connect, provenance=prov))
+        if out is not None:             # every finished level in the plain files, whatever ends the run
+            from .output import Checkpoint
+            obs.append(Checkpoint(out, scene, prov, timestep_report(model, scene.time.dt)))
         engine = Engine(model)
         run_ = FillRun(scene, engine, model, seed=seed, observers=obs, stop=stop)
         if on_ready is not None:

@@ -154,6 +154,33 @@ def write_outputs(out_dir: Path, scene, result, prov: dict, timestep: dict) -> d
     return doc
 
 
+class Checkpoint:
+    """Observer: after every level, levels.csv and summary.json (status "running", the fit so far) are rewritten
+    atomically and fsynced, so that a run killed outright (SIGKILL, the OOM killer, a pre-empted job) keeps
+    every finished level in the plain files; the final write at the end of the run replaces them."""
+
+    def __init__(self, out_dir: Path, scene, prov: dict, timestep: dict):
+        self.out_dir, self.scene, self.prov, self.timestep = Path(out_dir), scene, prov, timestep
+
+    def on_start(self, run):
+        pass
+
+    def on_steps(self, run):
+        pass
+
+    def on_level(self, run, level):
+        import dataclasses
+        res = dataclasses.replace(run.result, status="running", levels=list(run.result.levels),
+                                  reason=f"running: {len(run.result.levels)} levels measured so far",
+                                  sim_time=run.sim_time, steps=run.step_count)
+        doc = summary(self.scene, res, self.prov, self.timestep)
+        write_atomic(self.out_dir / "levels.csv", levels_csv(res.levels))
+        write_atomic(self.out_dir / "summary.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
+
+    def on_end(self, run, result):
+        pass
+
+
 def _json_default(o):
     if isinstance(o, (np.floating, np.integer)):
         return o.item()

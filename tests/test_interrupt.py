@@ -194,3 +194,51 @@ def test_outputs_are_readable_like_any_other_file(tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "summary.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_a_killed_run_keeps_every_finished_level_in_the_plain_files(tmp_path):
+    """SIGKILL (nothing can be caught: the OOM killer, a pre-empted job) after two levels: levels.csv and
+    summary.json hold those levels, the summary says "running" (a study reruns such a folder), and the values
+    are the ones the recording holds for them (``inspect`` recovers the same table)."""
+    scene = tmp_path / "intr.toml"
+    scene.write_text(SCENE)
+    out = tmp_path / "out"
+    proc = _cli(["scene", str(scene), "--out", str(out)], tmp_path)
+    seen = []
+    t0 = time.monotonic()
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if line.startswith("level 2/6"):
+                break
+            assert time.monotonic() - t0 < 90, "".join(seen)
+        else:
+            pytest.fail("the run ended before its second level: " + "".join(seen))
+        deadline = time.monotonic() + 30       # the checkpoint follows the progress line of the level
+        while time.monotonic() < deadline:
+            try:
+                if json.loads((out / "summary.json").read_text())["levels_measured"] >= 2:
+                    break
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.05)
+        proc.kill()
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    summary = json.loads((out / "summary.json").read_text())
+    rows = read_levels(out / "levels.csv")
+    assert summary["status"] == "running" and summary["complete"] is False
+    assert summary["levels_measured"] == len(rows) >= 2 and summary["levels_planned"] == 6
+    assert [int(r["level"]) for r in rows] == list(range(1, len(rows) + 1))
+    assert summary["fit"]["points"] == len(rows)
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    from taichi_silo.study.runner import FINAL
+    assert summary["status"] not in FINAL                  # a study treats the folder as unfinished
+    from taichi_silo.inspect_rrd import read_recording
+    rec = read_recording(out / "intr.rrd")
+    assert len(rec.levels) >= len(rows) - 1 >= 1      # the recording's writer may not have flushed the last
+    for r, lv in zip(rows, rec.levels):
+        assert float(r["m_a_kg"]) == pytest.approx(lv["m_a_kg"], rel=1e-12)
