@@ -222,14 +222,9 @@ def print_summary(doc: dict, out: Path, rrd: Path | None):
     print(f"\n{doc['scene']}: {doc['status']}, {doc['levels_measured']}/{doc['levels_planned']} levels, "
           f"{doc['grains']} grains, {doc['steps']} steps, {doc['sim_time_s']:.2f} s simulated in "
           f"{doc['wall_time_s']:.1f} s")
-    if fit:
-        print(f"  Janssen fit  M_a = M_sat (1 - exp(-M_t / M_sat))")
-        print(f"    M_sat      = {fit['m_sat'] * 1e3:.1f} +- {fit['m_sat_err'] * 1e3:.1f} g"
-              f"   (fit rms residual {fit['rms_residual'] * 1e3:.2f} g, R^2 {fit['r2']:.4f})")
-        print(f"    lambda     = {fit['lambda_m'] * 1e3:.1f} mm = {fit['lambda_over_d']:.1f} d   "
-              f"(bulk density {fit['bulk_density_kg_m3']:.0f} kg/m^3)")
-        print(f"    mu_w K     = {fit['mu_w_K']:.3f}")
-        print(f"    M_a / M_t at the last level = {fit['m_a_over_m_t_last']:.3f}")
+    from .output import fit_lines
+    for line in fit_lines(fit):
+        print(line)
     if doc["unsettled_levels"]:
         print(f"  warning: levels {doc['unsettled_levels']} did not reach the settling criterion")
     print(f"  table {out / 'levels.csv'}, summary {out / 'summary.json'}" + (f", recording {rrd}" if rrd else ""))

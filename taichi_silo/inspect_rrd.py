@@ -210,16 +210,9 @@ def _fit(rec: Recording):
 
 # ------------------------------------------------------------------ printing
 def fit_lines(fit: dict) -> list[str]:
-    """The fit as ``python -m taichi_silo scene`` prints it (same numbers as summary.json's "fit")."""
-    return [
-        "  Janssen fit  M_a = M_sat (1 - exp(-M_t / M_sat))",
-        f"    M_sat      = {fit['m_sat'] * 1e3:.1f} +- {fit['m_sat_err'] * 1e3:.1f} g"
-        f"   (fit rms residual {fit['rms_residual'] * 1e3:.2f} g, R^2 {fit['r2']:.4f})",
-        f"    lambda     = {fit['lambda_m'] * 1e3:.1f} mm = {fit['lambda_over_d']:.1f} d   "
-        f"(bulk density {fit['bulk_density_kg_m3']:.0f} kg/m^3)",
-        f"    mu_w K     = {fit['mu_w_K']:.3f}",
-        f"    M_a / M_t at the last level = {fit['m_a_over_m_t_last']:.3f}",
-        "    exact: " + json.dumps(fit, sort_keys=True)]
+    """The fit as ``python -m taichi_silo scene`` prints it (output.fit_lines), and the exact numbers."""
+    from .output import fit_lines as printed
+    return printed(fit) + ["    exact: " + json.dumps(fit, sort_keys=True)]
 
 
 def table_lines(levels: list) -> list[str]:

@@ -112,9 +112,43 @@ def fit_summary(levels: list, scene) -> dict:
     area = math.pi * radius ** 2
     rho_b = last["m_t_kg"] / (area * last["fill_height_m"]) if last["fill_height_m"] > 0 else float("nan")
     lam = fit.lambda_(rho_b, radius)
-    return {**fit.to_dict(), "bulk_density_kg_m3": rho_b, "packing_fraction": rho_b / scene.grain_material.density,
-            "lambda_m": lam, "lambda_over_d": lam / scene.d_mean, "mu_w_K": radius / (2 * lam),
-            "m_a_over_m_t_last": last["m_a_kg"] / last["m_t_kg"]}
+    out = {**fit.to_dict(), "bulk_density_kg_m3": rho_b, "packing_fraction": rho_b / scene.grain_material.density,
+           "lambda_m": lam, "lambda_over_d": lam / scene.d_mean, "mu_w_K": radius / (2 * lam),
+           "m_a_over_m_t_last": last["m_a_kg"] / last["m_t_kg"], "m_t_max_kg": float(m_t.max())}
+    if not fit.saturated:       # M_sat is not pinned by a plateau: say what fill would pin it
+        from .model import Model
+        mu_w = Model.from_scene(scene).pairs["grain_wall"].friction
+        est = rho_b * math.pi * radius ** 3 / (2 * mu_w * K_ESTIMATE) if mu_w > 0 else float("inf")
+        out.update(m_sat_estimate_kg=est, m_t_needed_kg=2 * est, wall_friction=mu_w, k_estimate=K_ESTIMATE)
+    return out
+
+
+# Janssen's K for the estimate of M_sat an unsaturated run reports: Jaky's 1 - sin(30 deg), the middle of the
+# 0.3-0.6 of silo practice (PHYSICS.md section 2)
+K_ESTIMATE = 0.5
+
+
+def fit_lines(fit: dict) -> list[str]:
+    """The fit as ``scene`` and ``inspect`` print it.  A fit whose fill did not reach 2 M_sat (``saturated``
+    false) prints no M_sat: it says how far the fill got and what M_t a Janssen estimate says it needs."""
+    if not fit:
+        return []
+    if not fit.get("saturated", True):
+        need = fit.get("m_t_needed_kg", float("nan"))
+        return ["  Janssen fit: not saturated (the fill did not reach 2 M_sat, so no plateau pins M_sat)",
+                f"    the fill reached M_t = {fit['m_t_max_kg'] * 1e3:.1f} g with M_a / M_t = "
+                f"{fit['m_a_over_m_t_last']:.3f} at the last level",
+                f"    a Janssen estimate (bulk density {fit['bulk_density_kg_m3']:.0f} kg/m^3, mu_w "
+                f"{fit.get('wall_friction', float('nan')):.2f}, K {fit.get('k_estimate', K_ESTIMATE):g}) needs "
+                f"M_t > {need * 1e3:.0f} g; the unpinned fit is in summary.json"]
+    return [
+        "  Janssen fit  M_a = M_sat (1 - exp(-M_t / M_sat))",
+        f"    M_sat      = {fit['m_sat'] * 1e3:.1f} +- {fit['m_sat_err'] * 1e3:.1f} g"
+        f"   (fit rms residual {fit['rms_residual'] * 1e3:.2f} g, R^2 {fit['r2']:.4f})",
+        f"    lambda     = {fit['lambda_m'] * 1e3:.1f} mm = {fit['lambda_over_d']:.1f} d   "
+        f"(bulk density {fit['bulk_density_kg_m3']:.0f} kg/m^3)",
+        f"    mu_w K     = {fit['mu_w_K']:.3f}",
+        f"    M_a / M_t at the last level = {fit['m_a_over_m_t_last']:.3f}"]
 
 
 def summary(scene, result, prov: dict, timestep: dict) -> dict:

@@ -124,3 +124,22 @@ def test_every_shipped_scene_states_its_effects(path):
     data = tomllib.loads(path.read_text())
     assert "effects" in data, f"{path.name}: no [effects] table"
     assert set(data["effects"]) == {f.name for f in fields(Effects)}
+
+
+def test_an_unsaturated_fill_reports_no_m_sat_and_the_fill_it_needs(tmp_path, capsys):
+    """The smoke scene's 300 grains reach M_t = 12 g, far below 2 M_sat: the printout says "not saturated" and gives
+    no M_sat number; the summary keeps the unpinned fit with saturated = false, the M_t reached and the M_t a
+    Janssen estimate needs (2 rho_b pi R^3 / (2 mu_w K), K = 0.5, the scene's wall friction), worked here by hand."""
+    from taichi_silo.cli import main
+    assert main(["scene", "smoke", "--out", str(tmp_path), "--quiet", "--no-record"]) == 0
+    printed = capsys.readouterr().out
+    fit = json.loads((tmp_path / "summary.json").read_text())["fit"]
+    assert fit["saturated"] is False and fit["m_t_max_kg"] < 2 * fit["m_sat"]
+    assert "not saturated" in printed and "M_sat      =" not in printed
+    R = 0.025 / 2
+    want = 2 * fit["bulk_density_kg_m3"] * math.pi * R ** 3 / (2 * 0.4 * 0.5)      # smoke: mu_w = 0.4
+    assert fit["m_t_needed_kg"] == pytest.approx(want, rel=1e-12) and fit["m_t_needed_kg"] > fit["m_t_max_kg"]
+    assert f"M_t > {want * 1e3:.0f} g" in printed
+    from taichi_silo.output import fit_lines
+    pinned = dict(fit, saturated=True)
+    assert any(line.startswith("    M_sat      = ") for line in fit_lines(pinned))
