@@ -143,3 +143,17 @@ def test_an_unsaturated_fill_reports_no_m_sat_and_the_fill_it_needs(tmp_path, ca
     from taichi_silo.output import fit_lines
     pinned = dict(fit, saturated=True)
     assert any(line.startswith("    M_sat      = ") for line in fit_lines(pinned))
+
+
+def test_list_says_where_it_looked_when_it_finds_no_scene(monkeypatch, capsys, tmp_path):
+    """An installed copy without scenes (or a broken install) says so and where it looked, instead of an empty
+    list; a scene name then fails with the same places named."""
+    import taichi_silo.scene as S
+    from taichi_silo.cli import main
+    monkeypatch.setattr(S, "scene_dirs", lambda: [])
+    monkeypatch.chdir(tmp_path)
+    assert main(["list"]) == 0
+    err = capsys.readouterr().err
+    assert "no scenes found; looked in" in err and str(tmp_path / "scenes") in err
+    assert main(["scene", "smoke", "--no-record"]) == 2
+    assert "no scenes found (looked in" in capsys.readouterr().err
