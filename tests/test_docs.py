@@ -12,3 +12,15 @@ def test_readme_opens_with_the_two_commands_ci_uses():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "python -m taichi_silo scene soybean_50mm" in readme
     assert "CI=1 python -m pytest -q" in readme and "python -m pytest -q" in ci
+
+
+def test_the_readmes_python_example_runs(tmp_path, monkeypatch, capsys):
+    """The README's "From Python" block, run as written (in a scratch folder): it lists the scenes, runs one and
+    prints a complete run's fit and levels."""
+    import re
+    block = re.search(r"## From Python\n\n```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block, "README.md", "exec"), {})
+    out = capsys.readouterr().out.splitlines()
+    assert "smoke" in out[0] and out[-1].startswith("complete ")
+    assert (tmp_path / "out" / "smoke_s1" / "levels.csv").exists()
