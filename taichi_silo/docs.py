@@ -19,8 +19,17 @@ def _default(f) -> str:
     return str(v)
 
 
+def _range(f) -> str:
+    """The physical range of a numeric key (schema.py ``_in``): ``[lo, hi]``, with the value meaning unset."""
+    text = getattr(f.metadata.get("check"), "range_text", "")
+    unit = f.metadata.get("unit", "")
+    if unit and text.endswith(" " + unit):
+        text = text[: -len(unit) - 1]
+    return text.replace("|", "\\|") or "-"
+
+
 def scene_keys_markdown() -> str:
-    rows = ["| table | key | unit | default | meaning |", "|---|---|---|---|---|"]
+    rows = ["| table | key | unit | default | range | meaning |", "|---|---|---|---|---|---|"]
     tables = list(TABLES.items())
     tables.insert(3, ("materials.NAME", Material))
     tables.insert(4, ("pairs.grain_grain / grain_wall / grain_base", Pair))
@@ -31,5 +40,5 @@ def scene_keys_markdown() -> str:
             if md.get("choices"):
                 doc += f" (one of: {', '.join(md['choices'])})"
             doc = doc.replace("|", "\\|")            # a literal | (as in |M_r|) would end the table cell
-            rows.append(f"| [{name}] | {f.name} | {md.get('unit', '') or '-'} | {_default(f)} | {doc} |")
+            rows.append(f"| [{name}] | {f.name} | {md.get('unit', '') or '-'} | {_default(f)} | {_range(f)} | {doc} |")
     return "\n".join(rows)

@@ -284,6 +284,29 @@ def packing_rates(model, z_small: float) -> tuple[float, float]:
 
 
 def timestep_report(model, dt: float) -> dict:
+    """The numbers of the module docstring.  A derived quantity that comes out 0, infinite or nan (a scene
+    whose keys are each in range but combine to magnitudes a float cannot hold) raises the scene's one-line
+    SceneError naming the keys involved, never ZeroDivisionError, OverflowError or ValueError."""
+    from .schema import SceneError, derived_error
+    what = "time-step report"
+    try:
+        r = _timestep_report(model, dt)
+    except SceneError:
+        raise
+    except (ArithmeticError, ValueError):
+        raise derived_error(model.scene, what, math.nan) from None
+    # limits and times may be infinite (a Hertz contact that nothing loads); k_n may be 0 there, never nan
+    for k, name, ok in (("dt_stable", "stability limit dt_stable", lambda v: v > 0),
+                        ("t_contact", "contact time t_c", lambda v: v > 0),
+                        ("dt_single_contact", "single-contact limit", lambda v: v > 0),
+                        ("k_n_max", "stiffest k_n", lambda v: 0 <= v < math.inf),
+                        ("m_eff", "effective mass m*", lambda v: 0 < v < math.inf)):
+        if not ok(r[k]):
+            raise derived_error(model.scene, name, r[k])
+    return r
+
+
+def _timestep_report(model, dt: float) -> dict:
     rows = contact_table(model)
     single = min(rows, key=lambda r: r["dt_limit"])
     shortest = min(rows, key=lambda r: r["t_c"])

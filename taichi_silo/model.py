@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import Scene
+from .schema import Scene, derived_error
 
 G = 9.81
 PAIRS = ("grain_grain", "grain_wall", "grain_base")
@@ -150,6 +150,16 @@ class Model:
               for name, o in zip(PAIRS, (gm, wall, base))}
         gs = {name: g_star(gm.youngs_modulus, gm.poisson_ratio, o.youngs_modulus, o.poisson_ratio)
               for name, o in zip(PAIRS, (gm, wall, base))}
+        # derived quantities the engine divides by or takes roots of: 0, inf or nan is the scene's one-line error
+        if not (np.all(mass > 0) and np.all(np.isfinite(mass))):
+            raise derived_error(scene, "grain mass", float(mass[~((mass > 0) & np.isfinite(mass))][0]))
+        if not (0 <= kn_a < math.inf and 0 <= kn_b < math.inf and kn_a + kn_b > 0):
+            raise derived_error(scene, "normal stiffness k_n", kn_a + kn_b)
+        for name in PAIRS:
+            for what, v in ((f"effective Young's modulus E* ({name})", es[name]),
+                            (f"effective shear modulus G* ({name})", gs[name])):
+                if not 0 < v < math.inf:
+                    raise derived_error(scene, what, v)
         D, H = scene.silo.diameter, scene.silo.height
         d_max = float(d.max())
         skin = c.neighbour_skin * d_max

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .schema import (PAIR_NAMES, TABLES, Contact, Effects, Fill, Grains, Material, Output, Pair,  # noqa: F401
-                     Pairs, Scene, SceneError, SceneInfo, Silo, Time)
+                     Pairs, Scene, SceneError, SceneInfo, Silo, Time, derived_error)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -243,17 +243,6 @@ def dump_toml(data: dict, prefix: str = "") -> str:
     return "\n".join(out) + "\n"
 
 
-def _check_pair(file: str, name: str, pair: Pair):
-    for f in fields(Pair):
-        v = getattr(pair, f.name)
-        if v == -1.0:
-            continue
-        if f.name == "restitution" and not 0 < v <= 1:
-            raise SceneError(f"{file}: [pairs.{name}] restitution = {v}: must be in (0, 1]")
-        if v < 0:
-            raise SceneError(f"{file}: [pairs.{name}] {f.name} = {v}: must be >= 0")
-
-
 MAX_GRID_CELLS = 20_000_000   # (D/d_max)^2 (H/d_max): beyond this the neighbour grid alone needs gigabytes
 
 
@@ -300,7 +289,8 @@ def _check_scene(s: Scene, file: str):
     D, H, d = s.silo.diameter, s.silo.height, s.d_max
     cells = (D / d) * (D / d) * (H / d)
     if not cells <= MAX_GRID_CELLS:
-        raise SceneError(f"{file}: [grains] diameter = {d}: the tube is {D / d:.3g} grain diameters wide and "
+        raise SceneError(f"{file}: [grains] diameter = {d}, [silo] diameter = {D}, height = {H}: the tube is "
+                         f"{D / d:.3g} grain diameters wide and "
                          f"{H / d:.3g} tall, a neighbour grid of {cells:.3g} cells (at most {MAX_GRID_CELLS:.0e}); "
                          f"use larger grains or a smaller tube")
     try:
@@ -318,14 +308,13 @@ def _check_scene(s: Scene, file: str):
                          f"{s.grain_material.density}, youngs_modulus = {s.grain_material.youngs_modulus}: the "
                          f"grain mass ({m_min:.3g} kg) or contact stiffness ({k_min:.3g} N/m) is not a positive "
                          f"finite number; use physical magnitudes (SI units)")
-    for p in PAIR_NAMES:
-        _check_pair(file, p, getattr(s.pairs, p))
     e = s.effects
     if not e.rotation:
         for name in ("grain_friction", "wall_friction", "base_friction", "rolling_resistance"):
             if getattr(e, name):
                 raise SceneError(f"{file}: [effects] rotation = false: {name} = true needs rotation; "
                                  f"switch rotation on or {name} off")
+    _check_derived(s)
     # the fill must fit: settled column at a random-loose packing fraction plus one batch poured above it
     phi = 0.55
     area = math.pi * s.silo.diameter ** 2 / 4
@@ -334,9 +323,65 @@ def _check_scene(s: Scene, file: str):
     batch_layers = math.ceil(s.fill.batch_count / per_layer)
     top = column + s.fill.pour_height + (batch_layers + 1) * 1.1 * s.d_max
     if top > s.silo.height:
+        how = (f"[grains] count = {s.grains.count}" if s.grains.count > 0
+               else f"[grains] fill_mass = {s.grains.fill_mass}")
         raise SceneError(f"{file}: [silo] height = {s.silo.height}: the fill does not fit: a column of "
-                         f"{s.grain_count} grains is about {column:.3f} m tall and the last batch is poured "
-                         f"up to {top:.3f} m; make the tube at least that tall or fill less")
+                         f"{s.grain_count} grains ({how}) is about {column:.3f} m tall and the last batch "
+                         f"([fill] batch_count = {s.fill.batch_count}, pour_height = {s.fill.pour_height}) is "
+                         f"poured up to {top:.3f} m; make the tube at least that tall or fill less")
+
+
+def _finite_positive(x) -> bool:
+    return isinstance(x, (int, float)) and 0 < x < math.inf
+
+
+def _check_derived(s: Scene):
+    """Every derived quantity the checks and the model use (grain masses, k_n of the softest and stiffest
+    contact, E* and G*, the damping ratio and the contact time of each pair) is a positive finite number:
+    otherwise the scene's one-line SceneError naming the keys involved, not an exception deep inside."""
+    from .model import PAIRS, e_star, g_star, zeta_from_restitution
+    gm = s.grain_material
+    rule = s.contact.stiffness_rule
+    what, value = "grain mass", math.nan
+    try:
+        masses = [gm.density * math.pi / 6 * d ** 3 for d in (s.d_min, s.d_max)]
+        for value in masses:
+            if not _finite_positive(value):
+                raise derived_error(s, what, value)
+        what = "normal stiffness k_n"
+        factor = 0.5 if rule == "E_r" else 1.0
+        ks = [s.contact.k_n] if rule == "given" else [factor * gm.youngs_modulus * d for d in (s.d_min, s.d_max)]
+        for value in ks:
+            if not _finite_positive(value):
+                raise derived_error(s, what, value)
+        wall = s.materials[s.silo.wall_material]
+        base = s.materials[s.silo.base_material or s.silo.wall_material]
+        for name, other in zip(PAIRS, (gm, wall, base)):
+            what = f"effective Young's modulus E* ({name})"
+            value = e_star(gm.youngs_modulus, gm.poisson_ratio, other.youngs_modulus, other.poisson_ratio)
+            if not _finite_positive(value):
+                raise derived_error(s, what, value)
+            what = f"effective shear modulus G* ({name})"
+            value = g_star(gm.youngs_modulus, gm.poisson_ratio, other.youngs_modulus, other.poisson_ratio)
+            if not _finite_positive(value):
+                raise derived_error(s, what, value)
+            ov = getattr(s.pairs, name).restitution
+            e = ov if ov >= 0 else math.sqrt(gm.restitution * other.restitution)
+            what = f"damping ratio zeta ({name}, restitution {e:.3g})"
+            value = zeta_from_restitution(e)
+            if not (0 <= value < 1):
+                raise derived_error(s, what, value)
+            zeta = value
+            what = f"contact time t_c ({name})"
+            for m in masses:
+                for k in ks:
+                    value = math.pi / (math.sqrt(k / m) * math.sqrt(1 - zeta * zeta))
+                    if not _finite_positive(value):
+                        raise derived_error(s, what, value)
+    except (ArithmeticError, ValueError) as err:
+        if isinstance(err, SceneError):
+            raise
+        raise derived_error(s, what, math.nan) from None
 
 
 def _lattice_sites(diameter: float, d: float) -> int:

@@ -73,7 +73,7 @@ def test_cli_bad_scene_file_is_one_line(capsys, tmp_path, cmd):
     p.write_text(with_change("materials.grain.restitution", 1.5))
     line = one_line_error(*run_cli(capsys, cmd, str(p), *(["--out", str(tmp_path / "o")] if cmd == "scene"
                                                           else []))[::2])
-    assert line == f"error: {p}: [materials.grain] restitution = 1.5: must be in (0, 1]"
+    assert line == f"error: {p}: [materials.grain] restitution = 1.5: must be in [0.01, 1]"
     p.write_text("[silo\n")
     line = one_line_error(*run_cli(capsys, cmd, str(p))[::2])
     assert str(p) in line and "TOML syntax error" in line

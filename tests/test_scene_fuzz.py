@@ -143,3 +143,121 @@ def test_random_bytes_in_a_file_load_or_raise_scene_error(tmp_path_factory, data
         load_scene(p)
     except SceneError as err:
         assert "\n" not in str(err)
+
+
+# ----------------------------------------------------- property-based: every numeric key over the float range
+import math  # noqa: E402
+from dataclasses import fields as _fields  # noqa: E402
+
+import pytest  # noqa: E402
+
+from conftest import ROOT  # noqa: E402
+from taichi_silo.schema import PAIR_NAMES, TABLES, Material, Pair  # noqa: E402
+
+SMOKE = (ROOT / "scenes" / "smoke.toml").read_text()
+SMOKE_FILE = "smoke.toml"
+
+
+def _numeric_keys():
+    """(dotted key, dataclass field) of every numeric key of every table, materials and pairs included."""
+    out = []
+    tables = [(name, cls) for name, cls in TABLES.items()]
+    tables += [(f"materials.{m}", Material) for m in ("grain", "wall")]
+    tables += [(f"pairs.{p}", Pair) for p in PAIR_NAMES]
+    for name, cls in tables:
+        for f in _fields(cls):
+            want = f.type if isinstance(f.type, str) else f.type.__name__
+            if want in ("float", "int"):
+                out.append((f"{name}.{f.name}", f))
+    return out
+
+
+NUMERIC_KEYS = _numeric_keys()
+
+
+def _edges(f):
+    """The range bounds of a key and the floats just inside and just outside them."""
+    check = f.metadata["check"]
+    lo_hi = [float(x) for x in check.range_text.split("[", 1)[-1].split("]")[0].split(",")]
+    out = [0.0, -0.0, -1.0, 5e-324, -5e-324, 2.2250738585072014e-308, 1e-300, 1e300, math.inf, -math.inf,
+           math.nan, 1.7976931348623157e308]
+    for b in lo_hi:
+        out += [b, math.nextafter(b, -math.inf), math.nextafter(b, math.inf), b * (1 - 1e-9), b * (1 + 1e-9)]
+    return out
+
+
+def _values(f):
+    want = f.type if isinstance(f.type, str) else f.type.__name__
+    floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True),
+                       st.sampled_from(_edges(f)))
+    if want == "int":
+        lo_hi = f.metadata["check"].range_text.split("[", 1)[-1].split("]")[0].split(",")
+        lo, hi = int(float(lo_hi[0])), int(float(lo_hi[1]))
+        return st.one_of(st.integers(min_value=-(2 ** 63), max_value=2 ** 63 - 1),
+                         st.sampled_from([lo, lo - 1, lo + 1, hi, hi - 1, hi + 1, 0, -1]), floats)
+    return floats
+
+
+def test_every_numeric_key_has_a_range():
+    for dotted, f in NUMERIC_KEYS:
+        assert getattr(f.metadata.get("check"), "range_text", ""), dotted
+
+
+@pytest.mark.parametrize("dotted", [k for k, _ in NUMERIC_KEYS])
+def test_every_numeric_key_over_the_whole_float_range(dotted):
+    """Any float (subnormals, infinities, nan, the range bounds and just outside them) set on any numeric key
+    of the smoke scene: the scene loads and ``check``'s model and time-step report raise nothing, or the
+    loader raises one line naming the key."""
+    f = dict(NUMERIC_KEYS)[dotted]
+    name = dotted.rsplit(".", 1)[-1]
+
+    @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(value=_values(f), hertz=st.booleans())
+    def run(value, hertz):
+        over = {dotted: value}
+        if dotted == "contact.k_n":
+            over["contact.stiffness_rule"] = "given"
+        if hertz:
+            over["contact.law"] = "hertz"
+        try:
+            scene = parse_scene(SMOKE, SMOKE_FILE, overrides=over)
+        except SceneError as err:
+            msg = str(err)
+            assert "\n" not in msg and msg.startswith(SMOKE_FILE + ":"), msg
+            assert name in msg, msg
+            return
+        assert math.isfinite(float(getattr_path(scene, dotted)))
+        from taichi_silo.guards import timestep_report
+        from taichi_silo.model import Model
+        if scene.grain_count > 20000:
+            return
+        try:
+            model = Model.from_scene(scene)
+            r = timestep_report(model, scene.time.dt)
+        except SceneError as err:
+            msg = str(err)
+            assert "\n" not in msg and msg.startswith(SMOKE_FILE + ":"), msg
+            return
+        assert r["dt_stable"] > 0 and r["t_contact"] > 0
+
+    run()
+
+
+def getattr_path(scene, dotted):
+    *tables, last = dotted.split(".")
+    node = scene
+    for t in tables:
+        node = node[t] if isinstance(node, dict) else getattr(node, t)
+    return getattr(node, last)
+
+
+def test_a_derived_quantity_out_of_float_range_is_the_one_line_error():
+    """A scene that bypassed the loader's ranges (with_overrides) and gives grains of zero mass: the model
+    refuses it with the one-line SceneError naming the keys, not a ZeroDivisionError later."""
+    from taichi_silo.model import Model
+    from taichi_silo.scene import with_overrides
+    scene = with_overrides(parse_scene(SMOKE, SMOKE_FILE), grains={"diameter": 1e-200})
+    with pytest.raises(SceneError) as err:
+        Model.from_scene(scene)
+    msg = str(err.value)
+    assert "\n" not in msg and "grain mass" in msg and "diameter = 1e-200" in msg and "density = 1200.0" in msg
