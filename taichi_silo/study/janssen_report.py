@@ -89,7 +89,8 @@ def report(scene_rows, expo, pour, rows, command, planned=None, mats=None) -> st
          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(scene_rows, key=lambda r: (r["material"], r["D_m"], r["reading"])):
         L.append(f"| {r['scene']} | {r['reading']} | {r['D_over_d']:.1f} | {r['seeds']} | {_g(r['m_t_max_kg'])} | "
-                 f"{_g(r['m_sat_kg'])} | {_g(r['m_sat_err_kg'])} | {_g(r['m_sat_seed_std_kg'])} | "
+                 + (f"{_g(r['m_sat_kg'])} | {_g(r['m_sat_err_kg'])} | {_g(r['m_sat_seed_std_kg'])} | "
+                    if r.get("saturated", True) else "not saturated | - | - | ") +
                  f"{r['lambda_over_d']:.1f} | {r['mu_w_K_fit']:.3f} | {r['mu_w_K_rankine']:.3f}..{r['mu_w_K_jaky']:.3f}"
                  f" | {_g(r['m_t_95_over_m_sat'], 1, '.2f')} | {_g(r['rms_residual_rel'], 100, '.1f')} % | "
                  f"{r['max_m_a_over_m_t']:.3f} |")
@@ -153,13 +154,16 @@ def plots(root: Path, ens_by: dict, expo, pour, done):
                     continue
                 ls = "-" if rd == "as_poured" else "--"
                 mt = np.concatenate([[0.0], ens["m_t"] * 1e3])
+                pinned = row.get("saturated", True)     # an unsaturated fill gives no M_sat: no number, no curve
+                what = f"M_sat {row['m_sat_kg'] * 1e3:.0f} g" if pinned else "not saturated: no M_sat"
                 line, = ax.plot(mt, np.concatenate([[0.0], ens["m_a_mean"] * 1e3]), ls, marker="o", ms=3,
-                                color=colour[name], label=f"{name} {rd} (M_sat {row['m_sat_kg'] * 1e3:.0f} g)")
+                                color=colour[name], label=f"{name} {rd} ({what})")
                 ax.fill_between(mt, np.concatenate([[0.0], ens["m_a_min"] * 1e3]),
                                 np.concatenate([[0.0], ens["m_a_max"] * 1e3]), color=line.get_color(), alpha=0.15)
-                x = np.linspace(0, mt[-1], 100)
-                ax.plot(x, row["m_sat_kg"] * 1e3 * -np.expm1(-x / (row["m_sat_kg"] * 1e3)), ":",
-                        color=line.get_color(), lw=1)
+                if pinned:
+                    x = np.linspace(0, mt[-1], 100)
+                    ax.plot(x, row["m_sat_kg"] * 1e3 * -np.expm1(-x / (row["m_sat_kg"] * 1e3)), ":",
+                            color=line.get_color(), lw=1)
             top = max(ens["m_t"][-1] for row, ens in ens_by.values() if row["material"] == mat) * 1e3
             ax.plot([0, top], [0, top], "k-", lw=0.5, label="M_a = M_t")
             ax.set_xlabel("M_t [g]")
