@@ -92,6 +92,27 @@ def _cli(args, cwd):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
+def start_until_level(tmp_path, level: int, timeout: float):
+    """The CLI on SCENE in a subprocess, read until its progress display reports ``level``: (proc, out, seen)."""
+    scene = tmp_path / "intr.toml"
+    scene.write_text(SCENE)
+    out = tmp_path / "out"
+    proc = _cli(["scene", str(scene), "--out", str(out)], tmp_path)
+    seen = []
+    t0 = time.monotonic()
+    try:
+        for line in proc.stderr:                     # the progress display prints one line per level
+            seen.append(line)
+            if line.startswith(f"level {level}/6"):
+                return proc, out, seen
+            assert time.monotonic() - t0 < timeout, "".join(seen)
+    except BaseException:
+        proc.kill()
+        raise
+    proc.kill()
+    pytest.fail(f"the run ended before its level {level}: " + "".join(seen))
+
+
 def read_levels(path: Path) -> list[dict]:
     with open(path) as fh:
         return list(csv.DictReader(fh))
@@ -128,20 +149,8 @@ def check_outputs(out: Path, name: str, status: str, reason_has: str, at_least: 
 @pytest.mark.parametrize("sig, reason", [(signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM")],
                          ids=["SIGINT", "SIGTERM"])
 def test_signal_after_the_first_level_keeps_the_levels(tmp_path, sig, reason):
-    scene = tmp_path / "intr.toml"
-    scene.write_text(SCENE)
-    out = tmp_path / "out"
-    proc = _cli(["scene", str(scene), "--out", str(out)], tmp_path)
-    seen = []
-    t0 = time.monotonic()
+    proc, out, seen = start_until_level(tmp_path, 1, 60)
     try:
-        for line in proc.stderr:                     # the progress display prints one line per level
-            seen.append(line)
-            if line.startswith("level 1/6"):
-                break
-            assert time.monotonic() - t0 < 60, "".join(seen)
-        else:
-            pytest.fail("the run ended before its first level: " + "".join(seen))
         proc.send_signal(sig)
         rest_out, rest_err = proc.communicate(timeout=60)
     finally:
@@ -200,20 +209,8 @@ def test_a_killed_run_keeps_every_finished_level_in_the_plain_files(tmp_path):
     """SIGKILL (nothing can be caught: the OOM killer, a pre-empted job) after two levels: levels.csv and
     summary.json hold those levels, the summary says "running" (a study reruns such a folder), and the values
     are the ones the recording holds for them (``inspect`` recovers the same table)."""
-    scene = tmp_path / "intr.toml"
-    scene.write_text(SCENE)
-    out = tmp_path / "out"
-    proc = _cli(["scene", str(scene), "--out", str(out)], tmp_path)
-    seen = []
-    t0 = time.monotonic()
+    proc, out, seen = start_until_level(tmp_path, 2, 90)
     try:
-        for line in proc.stderr:
-            seen.append(line)
-            if line.startswith("level 2/6"):
-                break
-            assert time.monotonic() - t0 < 90, "".join(seen)
-        else:
-            pytest.fail("the run ended before its second level: " + "".join(seen))
         deadline = time.monotonic() + 30       # the checkpoint follows the progress line of the level
         while time.monotonic() < deadline:
             try:
