@@ -116,6 +116,7 @@ def run(scene: Scene | str, seed: int = 0, out: str | Path | None = None, record
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
     stop = stop if stop is not None else StopRequest()
+    ts = timestep_report(model, scene.time.dt)
     extra = dict(extra_provenance or {})
     prov = provenance(scene, None, seed, extra)
     rrd = None
@@ -135,7 +136,7 @@ def run(scene: Scene | str, seed: int = 0, out: str | Path | None = None, record
             obs.append(Recorder(rrd, scene, model, every, connect=connect, provenance=prov))
         if out is not None:             # every finished level in the plain files, whatever ends the run
             from .output import Checkpoint
-            obs.append(Checkpoint(out, scene, prov, timestep_report(model, scene.time.dt)))
+            obs.append(Checkpoint(out, scene, prov, ts))
         engine = Engine(model)
         run_ = FillRun(scene, engine, model, seed=seed, observers=obs, stop=stop)
         if on_ready is not None:
@@ -144,7 +145,6 @@ def run(scene: Scene | str, seed: int = 0, out: str | Path | None = None, record
     except (Interrupted, KeyboardInterrupt) as err:   # during Taichi start-up or compilation
         result = RunResult(status="interrupted",
                            reason=f"{err or 'interrupted by the user (Ctrl-C)'} before the first step")
-    ts = timestep_report(model, scene.time.dt)
     if out is not None:
         doc = write_outputs(out, scene, result, prov, ts)
     else:
