@@ -105,6 +105,7 @@ class Grid:
         self.shape = ti.field(ti.i32, 4)   # x, y, z, unused (an even length: ``even``)
         self.geom.from_numpy(np.array(
             list(origin) + [1.0 / c for c in cell], dtype=self.geom.to_numpy().dtype))
+        self._geom = self.geom.to_numpy()      # the host's copy (layers_below runs every settling test)
         self.shape.from_numpy(np.array(self.dims + (0,), dtype="int32"))
 
     @ti.func
@@ -200,7 +201,7 @@ class Grid:
 
     def layers_below(self, z: float) -> int:
         """Number of cell layers needed to hold grains up to height z (at least 1, at most all)."""
-        g = self.geom.to_numpy()
+        g = self._geom
         k = int((z - g[2]) * g[5]) + 2
         return max(1, min(self.dims[2], k))
 

@@ -90,14 +90,27 @@ class FillRun:
         self.chains = None       # the last level's grain-grain contacts (stress.py), read by the recorder
 
     # -- helpers
-    def _advance(self, steps: int):
+    def _advance(self, steps: int, **how):
+        """``steps`` steps; ``how``: the engine's base path and force sampling (engine ``step``), whose samples
+        this returns."""
         if self.stop.reason:
             raise Interrupted(self.stop.reason)
-        self.engine.step(self.n, self.dt, steps)
+        out = self.engine.step(self.n, self.dt, steps, **how)
         self.step_count += steps
         self.sim_time += steps * self.dt
         for ob in self.observers:
             ob.on_steps(self)
+        return out
+
+    def _pieces(self, total: int, unit: int):
+        """Lengths of the pieces that ``total`` steps run in between settling tests and guards: whole multiples
+        of ``unit`` (the sampling or path interval), each at least ``check_every`` steps."""
+        size = -(-self.scene.fill.check_every // unit) * unit
+        done = 0
+        while done < total:
+            k = min(size, total - done)
+            yield done, k
+            done += k
 
     def _guard(self, diag):
         check_state(self, diag)
@@ -150,30 +163,25 @@ class FillRun:
         chunk = f.sample_every
         steps = max(chunk, int(round(drop / f.base_drop_speed / self.dt)))
         z0 = self.base_z
-        done = 0
-        while done < steps:
-            k = min(chunk, steps - done)
-            done += k
-            self.base_z = z0 - drop * done / steps
-            self.engine.set_base_z(self.base_z)
-            self._advance(k)
+        # in steps of ``chunk``: each chunk's steps at the height reached at its end (the engine follows the path
+        # inside its step loop: one launch per piece, not per chunk)
+        ends = np.minimum(np.arange(1, -(-steps // chunk) + 1) * chunk, steps)
+        path = z0 - drop * ends / steps
+        for done, k in self._pieces(steps, chunk):
+            self._advance(k, base_path=path[done // chunk:], every=chunk)
+            self.base_z = float(path[(done + k - 1) // chunk])
         d = self.engine.diagnostics(self.n)
         self.energy_ref = d["e_kin"] + d["e_pot"]   # E_pot is measured from the base, which moved
 
     def _measure(self):
         f = self.scene.fill
         samples = max(1, int(round(f.average_window / self.dt / f.sample_every)))
-        base = np.empty(samples)
-        wall = np.empty(samples)
-        since_check = 0
-        for k in range(samples):
-            self._advance(f.sample_every)
-            base[k], wall[k] = self.engine.wall_forces(self.n)
-            since_check += f.sample_every
-            if since_check >= f.check_every or k == samples - 1:
-                self._guard(self.engine.diagnostics(self.n))   # a level is kept only from a sound state
-                since_check = 0
-        return base, wall
+        got = []
+        for _, k in self._pieces(samples * f.sample_every, f.sample_every):
+            got.append(self._advance(k, sample_every=f.sample_every))     # the forces after every sample_every
+            self._guard(self.engine.diagnostics(self.n))   # a level is kept only from a sound state
+        got = np.concatenate(got)
+        return got[:, 0], got[:, 1]
 
     def _diagnose(self, level):
         """Mobilisation profile and force balance of the column just measured (read-only, numpy)."""

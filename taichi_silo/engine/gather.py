@@ -18,12 +18,11 @@ from .layout import GB, GW, H_BASE, H_WALL, P_DRAG, P_GX, P_GY, P_GZ, P_KNA, P_K
 
 class Gather:
     @ti.func
-    def _gather_integrate(self, n, dt, keep, p):
+    def _gather_integrate(self, n, dt, keep, p, z_base):
         """Pass 2 of the one-launch step: each grain below n adds the negated forces of the pairs it receives (in
         ascending owner id), then the side wall and the base, and integrates (``keep``: see ``_gather_one``).
         Over a fixed range, as pairs.py ``_pairs``."""
         big_r = self.pos64[0]
-        z_base = self.pos64[1]
         gz = self.par[P_GZ]
         for i in range(self.capacity):
             if i < n:

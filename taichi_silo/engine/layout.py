@@ -20,3 +20,5 @@ T_CHUNK1, T_CHUNK2 = 8, 16                      # slots of the taken field: a ca
 # the diagnostics field
 (D_EK, D_EP, D_NONFINITE, D_OUTSIDE, D_OVERLAP, D_OVERLAP_I, D_VMAX, D_ZTOP, D_NONFINITE_I, D_OUTSIDE_I,
  D_COUNT) = range(11)
+PATH_CAP = 4096             # base-path heights and force samples a step call's piece holds (schedules.py step)
+SAMPLE_CAP = 4096

@@ -10,10 +10,13 @@ bits (the same per-grain arithmetic in the same order; fast math is off, runtime
 - one launch a step (off the CPU, or ``tuning.KERNEL_STEPS``): ``_step``, parallel loops, launched
   ``STEP_BATCH`` at a time and read back once.
 """
+import math
+
+import numpy as np
 import taichi as ti
 
 from ..neighbours import S_NEED
-from .layout import P_GZ, P_KNA, P_KNB, T_BAR, T_CHUNK1, T_CHUNK2, T_DONE, T_GO, T_TIMEOUT
+from .layout import P_GZ, P_KNA, P_KNB, PATH_CAP, SAMPLE_CAP, T_BAR, T_CHUNK1, T_CHUNK2, T_DONE, T_GO, T_TIMEOUT
 
 
 class Schedules:
@@ -31,8 +34,51 @@ class Schedules:
                 self.rfac = ti.field(float, npairs)
         self.team = ti.field(ti.i32, 4)     # barrier count, steps done, barrier timeout, go (_steps_team, _step)
         self.taken = ti.field(ti.i64, 24)   # grains taken so far in each pass of a team step (_take)
+        self.zpath = ti.field(ti.f64, PATH_CAP)          # the base plate's path of a step call (step)
+        self.samples = ti.field(ti.f64, (SAMPLE_CAP, 2))  # base and wall forces sampled in a step call
 
-    def step(self, n_active: int, dt: float, steps: int = 1):
+    def step(self, n_active: int, dt: float, steps: int = 1, base_path=None, every: int = 1,
+             sample_every: int = 0):
+        """Advance ``steps`` steps.  ``base_path``: the base plate's height at each step, z = base_path[s // every]
+        for step s of this call (the plate then stays at the last height used); ``sample_every``: return the
+        vertical base and wall forces summed over the grains (``wall_forces``) after every ``sample_every``-th
+        step, an array (steps // sample_every, 2), both taken inside the step loop instead of one launch and one
+        read-back per sample.  Either way the same bits as stepping in pieces and calling ``set_base_z`` and
+        ``wall_forces`` between them."""
+        if base_path is None and not sample_every:
+            self._advance_steps(n_active, dt, steps, 0, 0)
+            return None
+        pe = max(int(every), 1) if base_path is not None else 0
+        se = int(sample_every)
+        # pieces that fit the path and sample buffers, a whole number of path entries and samples each
+        unit = math.lcm(pe or 1, se or 1)
+        cap = min(PATH_CAP * pe if pe else 1 << 62, SAMPLE_CAP * se if se else 1 << 62)
+        piece = max(unit, cap - cap % unit)
+        out = []
+        done = 0
+        while done < steps:
+            k = min(piece, steps - done)
+            if pe:
+                j0 = done // pe
+                z = np.ascontiguousarray(base_path[j0:j0 + (k + pe - 1) // pe], dtype=np.float64)
+                if len(z) < (k + pe - 1) // pe:
+                    raise ValueError(f"base_path holds {len(base_path)} heights, {steps} steps every {pe} "
+                                     f"need {(steps + pe - 1) // pe}")
+                self._set_path(z, len(z))
+            self._advance_steps(n_active, dt, k, pe, se)
+            if pe:
+                self.set_base_z(float(z[(k - 1) // pe]))
+            if se:
+                got = np.zeros((k // se, 2))
+                if len(got):
+                    self._read_samples(got, len(got))
+                out.append(got)
+            done += k
+        return np.concatenate(out) if se else None
+
+    def _advance_steps(self, n_active: int, dt: float, steps: int, pe: int, se: int):
+        """``steps`` steps on the schedule the active count and the backend call for (module docstring); ``pe``,
+        ``se``: the path interval and the sampling interval of ``step`` (0: off)."""
         nz = self.nz
         if n_active != self._list_n:
             self._need = True
@@ -43,7 +89,7 @@ class Schedules:
             while left > 0:
                 if self._need:
                     self._build_list(n_active, nz, True, steps - left)
-                r = self._steps_serial(n_active, dt, left)
+                r = self._steps_serial(n_active, dt, left, steps - left, pe, se)
                 left -= r >> 1
                 self._need = (r & 1) != 0
         elif self.step_loops:               # one parallel loop for many steps (_steps_team)
@@ -51,7 +97,7 @@ class Schedules:
             while left > 0:
                 if self._need:
                     self._build_list(n_active, nz, False, steps - left)
-                r = self._steps_team(n_active, dt, left)
+                r = self._steps_team(n_active, dt, left, steps - left, pe, se)
                 if r & 2:
                     raise RuntimeError(f"a thread barrier of the step loop waited more than {self.spin_max} polls "
                                        f"for the other {self.threads - 1} CPU thread(s); rerun with --threads 1")
@@ -64,27 +110,70 @@ class Schedules:
                     self._build_list(n_active, nz, serial, done)
                 batch = min(self.step_batch, steps - done)
                 for k in range(batch):
-                    self._step(n_active, dt, serial, 1 if k == 0 else 0)
+                    self._step(n_active, dt, serial, 1 if k == 0 else 0, done, pe, se)
                 r = self._step_result()
                 done += r >> 1
                 self._need = (r & 1) != 0
         self.steps_done += steps
 
     @ti.kernel
-    def _step(self, n: ti.i32, dt: float, serial: ti.template(), first: ti.i32):
+    def _set_path(self, z: ti.types.ndarray(), count: ti.i32):
+        ti.loop_config(serialize=True)
+        for k in range(count):
+            self.zpath[k] = z[k]
+
+    @ti.kernel
+    def _read_samples(self, out: ti.types.ndarray(), count: ti.i32):
+        ti.loop_config(serialize=True)
+        for k in range(count):
+            out[k, 0] = self.samples[k, 0]
+            out[k, 1] = self.samples[k, 1]
+
+    @ti.func
+    def _z_base(self, s, pe):
+        """The base plate's height at step s of a ``step`` call: the path's entry, or the fixed height."""
+        z = self.pos64[1]
+        if pe > 0:
+            z = self.zpath[s // pe]
+        return z
+
+    @ti.func
+    def _sample(self, n, s, se):
+        """After step s of a ``step`` call that samples every se steps: the base and wall forces summed in one
+        serial loop with local accumulators (as ``_sum_wall``: the same order, the same bits)."""
+        if ti.static(self.sensors):
+            if se > 0:
+                if (s + 1) % se == 0:
+                    base = ti.f64(0.0)
+                    wall = ti.f64(0.0)
+                    for i in range(n):
+                        base += self.base_fz[i]
+                        wall += self.wall_fz[i]
+                    self.samples[(s + 1) // se - 1, 0] = base
+                    self.samples[(s + 1) // se - 1, 1] = wall
+
+    @ti.kernel
+    def _step(self, n: ti.i32, dt: float, serial: ti.template(), first: ti.i32, s0: ti.i32, pe: ti.i32,
+              se: ti.i32):
         """One step in parallel loops (off the CPU), unless a list rebuild is due: then nothing (the loops run
         over an empty range).  ``first``: the first launch of a batch, which zeroes the count of steps done.
         The host launches up to STEP_BATCH of these and reads the count and the rebuild flag once
-        (``_step_result``), not after every step: a read-back waits for the device."""
+        (``_step_result``), not after every step: a read-back waits for the device.  ``s0``: steps of the
+        ``step`` call before this batch (with the steps the batch has done, the step's index there: the base
+        path's entry and the sample slot, ``pe`` and ``se``)."""
         if first != 0:
             self.team[T_DONE] = 0
         self.team[T_GO] = 1 - self.nl.state[S_NEED]
         m = n * self.team[T_GO]
+        s = s0 + self.team[T_DONE]
+        z_base = self._z_base(s, pe)
         self._pairs(m, dt, 0)
-        self._gather_integrate(m, dt, 1, 0)
+        self._gather_integrate(m, dt, 1, 0, z_base)
         for i in range(self.capacity):      # the step's positions, from the buffer pass 2 wrote (see _xr)
             if i < m:
                 self.x[i] = self.x_old[i]
+        if self.team[T_GO] != 0:
+            self._sample(n, s, se)
         self.team[T_DONE] += self.team[T_GO]
 
     @ti.kernel
@@ -93,16 +182,19 @@ class Schedules:
         return self.team[T_DONE] * 2 + self.nl.state[S_NEED]
 
     @ti.kernel
-    def _steps_serial(self, n: ti.i32, dt: float, count: ti.i32) -> ti.i32:
+    def _steps_serial(self, n: ti.i32, dt: float, count: ti.i32, s0: ti.i32, pe: ti.i32, se: ti.i32) -> ti.i32:
         """Up to ``count`` steps on the calling thread in one launch (a launch and its return cost 20-30 us
         here, a tenth of a 2k-grain step), stopping after the step that makes a list rebuild due.  Returns
-        2 x steps done + (1 if a rebuild is due).  The same loops in the same order as ``_step``: the same bits."""
+        2 x steps done + (1 if a rebuild is due).  The same loops in the same order as ``_step``: the same bits.
+        ``s0``: steps of the ``step`` call before this launch (the base path and the samples, ``pe`` and ``se``)."""
         done = 0
         need = 0
         ti.loop_config(serialize=True)
         for _ in range(1):
             while done < count and need == 0:
-                self._fused(n, dt, ti.select(done == count - 1, 1, 0), done % 2)
+                keep = ti.select(done == count - 1 or (se > 0 and (s0 + done + 1) % se == 0), 1, 0)
+                self._fused(n, dt, keep, done % 2, self._z_base(s0 + done, pe))
+                self._sample(n, s0 + done, se)
                 done += 1
                 need = self.nl.state[S_NEED]
             if done % 2 == 1:        # the positions are in x_old: back to x (see _xr)
@@ -111,7 +203,7 @@ class Schedules:
         return done * 2 + need
 
     @ti.func
-    def _fused(self, n, dt, keep, p):
+    def _fused(self, n, dt, keep, p, z_base):
         """One step on the calling thread, both passes chunk by chunk: pass 1 of grains c .. c + FUSE_CHUNK - 1,
         then pass 2 of the same grains while their data are in cache (two sweeps over every grain's data before:
         at 1M loose grains the step is limited by memory traffic).  Valid in this order because a grain receives
@@ -121,7 +213,6 @@ class Schedules:
         kna = self.par[P_KNA]
         knb = self.par[P_KNB]
         big_r = self.pos64[0]
-        z_base = self.pos64[1]
         gz = self.par[P_GZ]
         c = 0
         while c < n:
@@ -136,13 +227,15 @@ class Schedules:
             c = e
 
     @ti.kernel
-    def _steps_team(self, n: ti.i32, dt: float, count: ti.i32) -> ti.i32:
+    def _steps_team(self, n: ti.i32, dt: float, count: ti.i32, s0: ti.i32, pe: ti.i32, se: ti.i32) -> ti.i32:
         """Up to ``count`` steps in one parallel loop: one block per CPU thread, each taking ranges of grains
         (``_take``: contiguous, smaller as fewer are left) through pass 1 until none is left, a barrier, pass 2
         likewise, a barrier, and so on, until the step that makes a list rebuild due (every block reads the flag
         after the barrier: they stop together).  Which thread steps a grain never changes its arithmetic: the
         same per-grain arithmetic as ``_step``, the same bits.  Returns 4 x steps done + 2 (a barrier timed
-        out) + 1 (a rebuild is due)."""
+        out) + 1 (a rebuild is due).  ``s0``: steps of the ``step`` call before this launch (the base path and the
+        samples, ``pe`` and ``se``); thread 0 sums a sampled step's forces while the others start the next pass 1
+        (which reads no sensor)."""
         for c in ti.static((T_BAR, T_DONE, T_TIMEOUT)):
             self.team[c] = 0
         for c in ti.static((T_CHUNK1, T_CHUNK2)):
@@ -155,7 +248,6 @@ class Schedules:
                 kna = self.par[P_KNA]
                 knb = self.par[P_KNB]
                 big_r = self.pos64[0]
-                z_base = self.pos64[1]
                 gz = self.par[P_GZ]
                 target = 0
                 done = 0
@@ -177,7 +269,9 @@ class Schedules:
                     self._barrier(target)
                     if t == 0:      # nobody takes a pass-1 range again before the next barrier
                         ti.atomic_and(self.taken[T_CHUNK1], ti.i64(0))
-                    keep = ti.select(done == count - 1, 1, 0)     # the launch's last step (see _gather_one)
+                    # totals at the launch's last step and at a sampled step (see _gather_one)
+                    keep = ti.select(done == count - 1 or (se > 0 and (s0 + done + 1) % se == 0), 1, 0)
+                    z_base = self._z_base(s0 + done, pe)
                     g0, g1 = self._take(T_CHUNK2, t, n)
                     while g0 < g1:
                         for i in range(g0, g1):
@@ -187,6 +281,7 @@ class Schedules:
                     self._barrier(target)
                     if t == 0:
                         ti.atomic_and(self.taken[T_CHUNK2], ti.i64(0))
+                        self._sample(n, s0 + done, se)    # while the others start the next pass 1
                     done += 1
                     if self.nl.state[S_NEED] != 0 or self.team[T_TIMEOUT] != 0:
                         go = 0

@@ -72,8 +72,6 @@ class State:
         self._roll = self.roll if self.rolling else self.x
         self._mpair = self.mpair if self.rolling else self.x
         self.par = ti.field(float, even(P_COUNT))
-        self.diag = ti.field(ti.f64, D_COUNT)
-        self.sums = ti.field(ti.f64, 4)
         self.pos64 = ti.field(ti.f64, 3)           # tube radius, base z, tube top: compared with x in f64
 
     def _upload(self, m: Model):
@@ -110,8 +108,7 @@ class State:
                 self.inv_inertia.to_numpy().dtype))
 
     def set_base_z(self, z: float):
-        self.par[P_ZB] = z
-        self.pos64[1] = z
+        self.pos64[1] = z       # the base plate's height (the kernels read it here; P_ZB keeps the model's)
 
     def insert(self, start, pos, vel):
         """Place grains start .. start+len(pos)-1 at rest-spin with the given positions and velocities.  After a
@@ -228,56 +225,61 @@ class State:
         """(vertical force of the base on the grains, vertical force of the side wall on the grains), N."""
         if not self.sensors:
             raise RuntimeError("this Engine was built with sensors=False: no wall forces are kept")
-        self._sum_wall(n)
-        s = self.sums.to_numpy()
+        s = np.zeros(2)
+        self._sum_wall(n, s)        # into a numpy array: one launch (a field's to_numpy is a second)
         return float(s[0]), float(s[1])
 
     def diagnostics(self, n: int) -> dict:
-        self._diagnose(n)
-        d = self.diag.to_numpy()
-        ids = self._ids()
-        for k in (D_OVERLAP_I, D_NONFINITE_I, D_OUTSIDE_I):     # slots -> grain ids
-            d[k] = ids[int(d[k])]
+        """Energies, counts, extremes and the list's counters in one launch (a field's ``to_numpy`` launches a
+        parallel copy: on a 2-core VM each cost 0.1-0.3 ms, and the fill tests every 200 steps)."""
+        d = np.zeros(D_COUNT + 4)
+        self._diagnose(n, d)
+        if self._sorted_n:
+            ids = self.ident.to_numpy()
+            for k in (D_OVERLAP_I, D_NONFINITE_I, D_OUTSIDE_I):     # slots -> grain ids
+                d[k] = ids[int(d[k])]
         return {"e_kin": d[D_EK], "e_pot": d[D_EP], "nonfinite": int(d[D_NONFINITE]),
                 "outside": int(d[D_OUTSIDE]), "max_overlap_ratio": d[D_OVERLAP],
                 "max_overlap_grain": int(d[D_OVERLAP_I]), "v_max": d[D_VMAX],
                 "z_top": d[D_ZTOP],
                 "nonfinite_grain": int(d[D_NONFINITE_I]), "outside_grain": int(d[D_OUTSIDE_I]),
-                **self.neighbour_stats()}
+                **self.neighbour_stats(d[D_COUNT:])}
 
-    def neighbour_stats(self) -> dict:
+    def neighbour_stats(self, counters=None) -> dict:
         """Verlet-list counters: rebuilds so far, steps per rebuild, overflow (more pairs within the cutoff
         than the list holds: the guards stop the run), its capacity in pairs, the most pairs needed so far and
-        the pairs of the last build."""
-        st = self.nl.state.to_numpy()
-        builds = int(st[S_BUILDS])
+        the pairs of the last build.  ``counters``: those ``_diagnose`` copied (builds, overflow, max, last)."""
+        if counters is None:
+            st = self.nl.state.to_numpy()
+            counters = (st[S_BUILDS], st[S_OVERFLOW], st[S_MAX], st[S_LAST])
+        builds, overflow, needed, last = (int(c) for c in counters)
         return {"neighbour_rebuilds": builds, "steps": self.steps_done,
                 "neighbour_interval": self.steps_done / builds if builds else float("nan"),
-                "neighbour_overflow": int(st[S_OVERFLOW]), "neighbour_capacity": self.nl.pairs,
-                "neighbour_needed": int(st[S_MAX]), "neighbour_pairs": int(st[S_LAST]),
+                "neighbour_overflow": overflow, "neighbour_capacity": self.nl.pairs,
+                "neighbour_needed": needed, "neighbour_pairs": last,
                 "neighbour_skin": self.nl.skin}
 
     @ti.kernel
-    def _sum_wall(self, n: ti.i32):
+    def _sum_wall(self, n: ti.i32, out: ti.types.ndarray()):
         """Sums in local f64 accumulators in a serial loop (exact order, any backend: on Vulkan an f64 ``+=`` on a
-        field is an atomic add that rounds the addend to f32, serial loop or not; docs/performance.md)."""
-        for k in range(4):
-            self.sums[k] = 0.0
-        if ti.static(self.sensors):
-            ti.loop_config(serialize=True)
-            for _ in range(1):
-                base = ti.f64(0.0)
-                wall = ti.f64(0.0)
+        field is an atomic add that rounds the addend to f32, serial loop or not; docs/performance.md), into
+        ``out`` (2,).  schedules.py ``_sample`` is the same sum inside the step loop."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            base = ti.f64(0.0)
+            wall = ti.f64(0.0)
+            if ti.static(self.sensors):
                 for i in range(n):
                     base += self.base_fz[i]
                     wall += self.wall_fz[i]
-                self.sums[0] = base
-                self.sums[1] = wall
+            out[0] = base
+            out[1] = wall
 
     @ti.kernel
-    def _diagnose(self, n: ti.i32):
+    def _diagnose(self, n: ti.i32, out: ti.types.ndarray()):
         """Energies, counts and extremes of the first n grains, in one serial loop with local accumulators (see
-        ``_sum_wall``): the same order, the same bits, on every backend."""
+        ``_sum_wall``): the same order, the same bits, on every backend; into ``out`` (D_COUNT + 4,), with the
+        list's counters after them."""
         ti.loop_config(serialize=True)
         for _ in range(1):
             e_kin = ti.f64(0.0)
@@ -322,13 +324,15 @@ class State:
                 top = xi[2] + self.radius[i]
                 if top > z_top:
                     z_top = top
-            self.diag[D_EK] = e_kin
-            self.diag[D_EP] = e_pot
-            self.diag[D_NONFINITE] = nonfinite
-            self.diag[D_NONFINITE_I] = nonfinite_i
-            self.diag[D_OUTSIDE] = outside
-            self.diag[D_OUTSIDE_I] = outside_i
-            self.diag[D_OVERLAP] = ovl_max
-            self.diag[D_OVERLAP_I] = ovl_i
-            self.diag[D_VMAX] = v_max
-            self.diag[D_ZTOP] = z_top
+            out[D_EK] = e_kin
+            out[D_EP] = e_pot
+            out[D_NONFINITE] = nonfinite
+            out[D_NONFINITE_I] = nonfinite_i
+            out[D_OUTSIDE] = outside
+            out[D_OUTSIDE_I] = outside_i
+            out[D_OVERLAP] = ovl_max
+            out[D_OVERLAP_I] = ovl_i
+            out[D_VMAX] = v_max
+            out[D_ZTOP] = z_top
+            for k in ti.static(range(4)):
+                out[D_COUNT + k] = ti.cast(self.nl.state[(S_BUILDS, S_OVERFLOW, S_MAX, S_LAST)[k]], ti.f64)
