@@ -65,11 +65,11 @@ wrap(F, "_mobilise", "mobilise")
 wrap(F, "_measure", "measure")
 wrap(F, "_diagnose", "diagnose")
 adv = F._advance
-def advance(self, n):
+def advance(self, n, **how):
     ph = [p for p in stack if p not in ("record", "checkpoint")][-1]
     steps[ph] = steps.get(ph, 0) + n
     gsteps[ph] = gsteps.get(ph, 0) + n * self.n
-    return adv(self, n)
+    return adv(self, n, **how)
 F._advance = advance
 run = F.run
 def run_(self):
