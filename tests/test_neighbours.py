@@ -170,6 +170,7 @@ def test_one_scan_fill_by_thread_ranges_and_its_fallback_list_every_pair(ti_f64,
     eng = Engine(model)
     assert eng.nl.regions == 2                                    # conftest: two CPU threads
     eng.serial_below = 0                                          # the parallel loops: one range a thread
+    eng.serial_build_below = 0                                    # and the list's fill in them too
     place(eng, x)
     eng.step(len(x), 1e-12, 1)
     assert eng.neighbour_pairs(len(x)) == want
@@ -192,6 +193,7 @@ def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     _, b, _ = pour(0.1, 2000)
     n = 300
     a.serial_below, b.serial_below = 0, n + 1          # a: parallel loops, b: serial
+    a.serial_build_below = 0                           # a's list rebuilt in parallel loops too
     a.step(n, 1e-5, steps)
     b.step(n, 1e-5, steps)
     assert a.diagnostics(n)["max_overlap_ratio"] > 0.001 and a.neighbour_stats()["neighbour_rebuilds"] > 3

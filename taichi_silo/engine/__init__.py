@@ -81,6 +81,7 @@ class Engine(State, Rebuild, Schedules, Pairs, Gather):
         self.team_guide = tuning.TEAM_GUIDE
         self.team_chunk_min = tuning.TEAM_CHUNK_MIN
         self.fuse_chunk = tuning.FUSE_CHUNK
+        self.serial_build_below = tuning.SERIAL_BUILD_BELOW
         self._init_state(model)         # state.py
         self._init_lists(model)         # rebuild.py
         self._init_schedules()          # schedules.py

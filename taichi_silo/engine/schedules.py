@@ -96,7 +96,7 @@ class Schedules:
             left = steps
             while left > 0:
                 if self._need:
-                    self._build_list(n_active, nz, False, steps - left)
+                    self._build_list(n_active, nz, n_active < self.serial_build_below, steps - left)
                 r = self._steps_team(n_active, dt, left, steps - left, pe, se)
                 if r & 2:
                     raise RuntimeError(f"a thread barrier of the step loop waited more than {self.spin_max} polls "

@@ -18,6 +18,10 @@ SORT_FROM = 4096
 SORT_EVERY = 1000
 # None: the list rebuild bins and scans in parallel loops off the CPU only; True: on the CPU too (tests)
 PARALLEL_BUILD = None
+# CPU team loop: below this many active grains the list is rebuilt on the calling thread (the same list: one scan a
+# thread's id range either way).  1,592 settled grains on the 2-core VM: 0.52 ms a rebuild against 0.83-0.85 ms
+# for the parallel loops (each wakes the thread pool); and a run below it compiles one rebuild kernel, not two
+SERIAL_BUILD_BELOW = 4096
 # None: one launch a step off the CPU only; True: the CPU runs the GPU's step path too (tests, gpu_check dry run)
 KERNEL_STEPS = None
 # one launch a step: the host launches this many, then reads back once how many ran and whether a rebuild is
