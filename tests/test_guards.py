@@ -210,16 +210,21 @@ def test_a_level_measured_from_a_broken_state_is_not_kept(ti_f64):
     scene = make_scene(n=20, batch=10, D=0.025, H=0.1)
     model, engine = engine_for(scene)
 
+    class Measuring(FillRun):
+        measuring = False
+
+        def _measure(self):
+            self.measuring = True
+            return super()._measure()
+
     class Poison:
-        last = 0
         done = False
 
         def on_start(self, run):
             pass
 
         def on_steps(self, run):
-            step, self.last = run.step_count - self.last, run.step_count
-            if step == scene.fill.sample_every and not self.done:       # inside _measure
+            if run.measuring and not self.done:          # after the window's first piece of steps
                 self.done = True
                 v = engine.velocities(run.n)
                 v[0] = np.nan
@@ -231,7 +236,7 @@ def test_a_level_measured_from_a_broken_state_is_not_kept(ti_f64):
         def on_end(self, run, result):
             pass
 
-    res = FillRun(scene, engine, model, observers=[Poison()]).run()
+    res = Measuring(scene, engine, model, observers=[Poison()]).run()
     assert res.status == "unstable" and "non-finite" in res.reason
     assert res.levels == []
 
