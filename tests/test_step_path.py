@@ -80,3 +80,11 @@ def test_a_short_path_is_refused(ti_f64, monkeypatch):
     eng, n = column(monkeypatch, "serial", n=40)
     with pytest.raises(ValueError, match="base_path holds 3 heights"):
         eng.step(n, 1e-5, 100, base_path=np.zeros(3), every=CHUNK)
+
+
+def test_sampling_without_sensors_is_refused(ti_f64):
+    from taichi_silo.engine import Engine
+    from taichi_silo.model import Model
+    eng = Engine(Model.from_scene(make_scene(n=4), 0), sensors=False)
+    with pytest.raises(RuntimeError, match="sensors=False"):
+        eng.step(4, 1e-5, 20, sample_every=10)

@@ -48,6 +48,8 @@ class Schedules:
         if base_path is None and not sample_every:
             self._advance_steps(n_active, dt, steps, 0, 0)
             return None
+        if sample_every and not self.sensors:
+            raise RuntimeError("this Engine was built with sensors=False: no wall forces are kept to sample")
         pe = max(int(every), 1) if base_path is not None else 0
         se = int(sample_every)
         # pieces that fit the path and sample buffers, a whole number of path entries and samples each
@@ -140,17 +142,21 @@ class Schedules:
     @ti.func
     def _sample(self, n, s, se):
         """After step s of a ``step`` call that samples every se steps: the base and wall forces summed in one
-        serial loop with local accumulators (as ``_sum_wall``: the same order, the same bits)."""
+        serial loop (state.py ``_sensor_sums``, as ``wall_forces``: the same bits)."""
         if ti.static(self.sensors):
-            if se > 0:
-                if (s + 1) % se == 0:
-                    base = ti.f64(0.0)
-                    wall = ti.f64(0.0)
-                    for i in range(n):
-                        base += self.base_fz[i]
-                        wall += self.wall_fz[i]
-                    self.samples[(s + 1) // se - 1, 0] = base
-                    self.samples[(s + 1) // se - 1, 1] = wall
+            if self._sampled(s, se) != 0:
+                base, wall = self._sensor_sums(n)
+                self.samples[(s + 1) // se - 1, 0] = base
+                self.samples[(s + 1) // se - 1, 1] = wall
+
+    @ti.func
+    def _sampled(self, s, se):
+        """Whether step s of a ``step`` call is one whose forces are sampled (every se-th; se = 0: none)."""
+        hit = 0
+        if se > 0:          # no modulo by zero, on any backend
+            if (s + 1) % se == 0:
+                hit = 1
+        return hit
 
     @ti.kernel
     def _step(self, n: ti.i32, dt: float, serial: ti.template(), first: ti.i32, s0: ti.i32, pe: ti.i32,
@@ -192,7 +198,7 @@ class Schedules:
         ti.loop_config(serialize=True)
         for _ in range(1):
             while done < count and need == 0:
-                keep = ti.select(done == count - 1 or (se > 0 and (s0 + done + 1) % se == 0), 1, 0)
+                keep = ti.select(done == count - 1 or self._sampled(s0 + done, se) != 0, 1, 0)
                 self._fused(n, dt, keep, done % 2, self._z_base(s0 + done, pe))
                 self._sample(n, s0 + done, se)
                 done += 1
@@ -270,7 +276,7 @@ class Schedules:
                     if t == 0:      # nobody takes a pass-1 range again before the next barrier
                         ti.atomic_and(self.taken[T_CHUNK1], ti.i64(0))
                     # totals at the launch's last step and at a sampled step (see _gather_one)
-                    keep = ti.select(done == count - 1 or (se > 0 and (s0 + done + 1) % se == 0), 1, 0)
+                    keep = ti.select(done == count - 1 or self._sampled(s0 + done, se) != 0, 1, 0)
                     z_base = self._z_base(s0 + done, pe)
                     g0, g1 = self._take(T_CHUNK2, t, n)
                     while g0 < g1:

@@ -259,19 +259,26 @@ class State:
                 "neighbour_needed": needed, "neighbour_pairs": last,
                 "neighbour_skin": self.nl.skin}
 
+    @ti.func
+    def _sensor_sums(self, n):
+        """The vertical base and wall forces of grains 0 .. n-1 summed in local f64 accumulators in id order
+        (exact order, any backend: on Vulkan an f64 ``+=`` on a field is an atomic add that rounds the addend to
+        f32, serial loop or not; docs/performance.md).  Called in serial code only: ``_sum_wall`` and the step
+        loops' samples (schedules.py ``_sample``), so both give the same bits."""
+        base = ti.f64(0.0)
+        wall = ti.f64(0.0)
+        if ti.static(self.sensors):
+            for i in range(n):
+                base += self.base_fz[i]
+                wall += self.wall_fz[i]
+        return base, wall
+
     @ti.kernel
     def _sum_wall(self, n: ti.i32, out: ti.types.ndarray()):
-        """Sums in local f64 accumulators in a serial loop (exact order, any backend: on Vulkan an f64 ``+=`` on a
-        field is an atomic add that rounds the addend to f32, serial loop or not; docs/performance.md), into
-        ``out`` (2,).  schedules.py ``_sample`` is the same sum inside the step loop."""
+        """``_sensor_sums`` into ``out`` (2,), in one serial launch."""
         ti.loop_config(serialize=True)
         for _ in range(1):
-            base = ti.f64(0.0)
-            wall = ti.f64(0.0)
-            if ti.static(self.sensors):
-                for i in range(n):
-                    base += self.base_fz[i]
-                    wall += self.wall_fz[i]
+            base, wall = self._sensor_sums(n)
             out[0] = base
             out[1] = wall
 
