@@ -179,6 +179,27 @@ def test_one_scan_fill_by_thread_ranges_and_its_fallback_list_every_pair(ti_f64,
     assert int(eng.nl.state[S_REDO]) == (1 if short_pool else 0)
 
 
+def test_team_loop_rebuilds_inside_its_launch_with_the_same_bits(ti_f64):
+    """Below SERIAL_BUILD_BELOW grains the team loop rebuilds a due list inside its launch (thread 0, between two
+    barriers) instead of returning to the host for it: the same serial rebuild, so the same bits as the one-thread
+    loop (b), whose rebuilds the host launches; and the host is asked for the first list only."""
+    _, a, steps = pour(0.1, 2000)
+    _, b, _ = pour(0.1, 2000)
+    n = 300
+    a.serial_below, b.serial_below = 0, n + 1          # a: the team loop, b: serial
+    assert a.inline_build and n < a.serial_build_below
+    host = []
+    build = a._build_list
+    a._build_list = lambda *args: (host.append(args), build(*args))[1]
+    a.step(n, 1e-5, steps)
+    b.step(n, 1e-5, steps)
+    rebuilds = a.neighbour_stats()["neighbour_rebuilds"]
+    assert rebuilds > 3 and rebuilds == b.neighbour_stats()["neighbour_rebuilds"]
+    assert len(host) == 1                              # the list of the new active count; the rest in the loop
+    for get in (a.positions, a.velocities, a.spins):
+        assert np.array_equal(get(n), getattr(b, get.__name__)(n)), get.__name__
+
+
 def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     """Below SERIAL_BELOW grains (or on one thread) the step's loops run serially, many steps to a kernel
     launch (up to the next list rebuild); above it, many steps run in one parallel loop of one block of grains

@@ -72,6 +72,12 @@ class Rebuild:
         self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
                         self.grain_friction, self.rolling, serial, self.perm, False)
 
+    @ti.func
+    def _rebuild_inline(self, n, nz):
+        """``_rebuild`` with serial loops, inside another kernel's loop (the team loop's thread 0)."""
+        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
+                        self.grain_friction, self.rolling, True, self.perm, False)
+
     @ti.kernel
     def _rebuild_sorted(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
         """The rebuild after ``_sort``: each pair's history is looked up under the slots its grains had before."""

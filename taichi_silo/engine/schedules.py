@@ -99,7 +99,8 @@ class Schedules:
             while left > 0:
                 if self._need:
                     self._build_list(n_active, nz, n_active < self.serial_build_below, steps - left)
-                r = self._steps_team(n_active, dt, left, steps - left, pe, se)
+                r = self._steps_team(n_active, dt, left, steps - left, pe, se, nz,
+                                     1 if n_active < min(self.serial_build_below, self.sort_from) else 0)
                 if r & 2:
                     raise RuntimeError(f"a thread barrier of the step loop waited more than {self.spin_max} polls "
                                        f"for the other {self.threads - 1} CPU thread(s); rerun with --threads 1")
@@ -233,7 +234,8 @@ class Schedules:
             c = e
 
     @ti.kernel
-    def _steps_team(self, n: ti.i32, dt: float, count: ti.i32, s0: ti.i32, pe: ti.i32, se: ti.i32) -> ti.i32:
+    def _steps_team(self, n: ti.i32, dt: float, count: ti.i32, s0: ti.i32, pe: ti.i32, se: ti.i32, nz: ti.i32,
+                    inline: ti.i32) -> ti.i32:
         """Up to ``count`` steps in one parallel loop: one block per CPU thread, each taking ranges of grains
         (``_take``: contiguous, smaller as fewer are left) through pass 1 until none is left, a barrier, pass 2
         likewise, a barrier, and so on, until the step that makes a list rebuild due (every block reads the flag
@@ -241,7 +243,10 @@ class Schedules:
         same per-grain arithmetic as ``_step``, the same bits.  Returns 4 x steps done + 2 (a barrier timed
         out) + 1 (a rebuild is due).  ``s0``: steps of the ``step`` call before this launch (the base path and the
         samples, ``pe`` and ``se``); thread 0 sums a sampled step's forces while the others start the next pass 1
-        (which reads no sensor)."""
+        (which reads no sensor).  ``inline`` (below ``serial_build_below`` and ``sort_from`` grains, where the host
+        would rebuild on its own thread with no sort): a due rebuild does not end the launch; the positions go back to x, thread 0
+        rebuilds the list (the host's serial rebuild, the same loops: the same list) between two barriers and
+        the steps go on (each new launch wakes the pool: 1.8-5.7 ms on the 2-core VM, against 56 us a step)."""
         for c in ti.static((T_BAR, T_DONE, T_TIMEOUT)):
             self.team[c] = 0
         for c in ti.static((T_CHUNK1, T_CHUNK2)):
@@ -257,6 +262,7 @@ class Schedules:
                 gz = self.par[P_GZ]
                 target = 0
                 done = 0
+                ph = 0      # which position buffer holds the step's positions (see _xr): 1 after an odd count
                 go = 1
                 while go == 1 and done < count:
                     # pass 1, range by range: a thread slowed down (more contacts in its grains, or the machine's
@@ -266,10 +272,10 @@ class Schedules:
                         if ti.static(self.lanes):
                             # one copy per thread with its scratch row a constant: with a run-time row LLVM's
                             # SLP vectorizer does not see the scratch stores as consecutive (measured: scalar)
-                            self._pairs_lanes(g0, g1, dt, kna, knb, t, self.team_lanes, done % 2)
+                            self._pairs_lanes(g0, g1, dt, kna, knb, t, self.team_lanes, ph)
                         else:
                             for i in range(g0, g1):
-                                self._pair_one(i, dt, kna, knb, done % 2)
+                                self._pair_one(i, dt, kna, knb, ph)
                         g0, g1 = self._take(T_CHUNK1, t, n)
                     target += self.threads
                     self._barrier(target)
@@ -281,7 +287,7 @@ class Schedules:
                     g0, g1 = self._take(T_CHUNK2, t, n)
                     while g0 < g1:
                         for i in range(g0, g1):
-                            self._gather_one(i, dt, big_r, z_base, gz, keep, done % 2)
+                            self._gather_one(i, dt, big_r, z_base, gz, keep, ph)
                         g0, g1 = self._take(T_CHUNK2, t, n)
                     target += self.threads
                     self._barrier(target)
@@ -289,9 +295,27 @@ class Schedules:
                         ti.atomic_and(self.taken[T_CHUNK2], ti.i64(0))
                         self._sample(n, s0 + done, se)    # while the others start the next pass 1
                     done += 1
-                    if self.nl.state[S_NEED] != 0 or self.team[T_TIMEOUT] != 0:
+                    ph = 1 - ph
+                    if self.team[T_TIMEOUT] != 0:
                         go = 0
-                if done % 2 == 1:       # the positions are in x_old: back to x (this block's grains; see _xr)
+                    elif self.nl.state[S_NEED] != 0:
+                        if ti.static(self.inline_build):
+                            if inline != 0 and done < count:
+                                if ph == 1:     # the positions back to x, each block its grains (see _xr)
+                                    for i in range(lo, hi):
+                                        self.x[i] = self.x_old[i]
+                                ph = 0
+                                target += self.threads
+                                self._barrier(target)
+                                if t == 0:      # clears the flag: every block read it before the barrier
+                                    self._rebuild_inline(n, nz)
+                                target += self.threads
+                                self._barrier(target)
+                            else:
+                                go = 0
+                        else:
+                            go = 0
+                if ph == 1:       # the positions are in x_old: back to x (this block's grains; see _xr)
                     for i in range(lo, hi):
                         self.x[i] = self.x_old[i]
                 if t == 0:
