@@ -444,7 +444,11 @@ def launch(code: str, spec: dict, work: Path) -> dict:
     t = tag(spec)
     out = work / f"{t}_{code}.json"
     if out.exists():
-        return json.loads(out.read_text())
+        done = json.loads(out.read_text())
+        if done.get("spec", {}).get("overrides") != spec["overrides"]:
+            raise SystemExit(f"{out}: a run with overrides {done.get('spec', {}).get('overrides')} is already "
+                             f"there, this one has {spec['overrides']}: give another --work")
+        return done
     spec_file = work / f"{t}.spec.json"
     spec_file.write_text(json.dumps(spec))
     env = dict(os.environ, CI="1", OMP_NUM_THREADS="1")
@@ -468,6 +472,9 @@ def main(argv=None):
     r.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     r.add_argument("--codes", nargs="+", default=["ours", "lammps"], choices=("ours", "lammps"))
     r.add_argument("--work", type=Path, default=WORK)
+    r.add_argument("--set", action="append", default=[], dest="sets", metavar="TABLE.KEY=VALUE",
+                   help="a scene override for both codes, as the CLI's --set (e.g. time.dt=5e-6: both codes at "
+                        "half the step); give such runs their own --work")
     w = sub.add_parser("worker")
     w.add_argument("code")
     w.add_argument("spec", type=Path)
@@ -483,10 +490,19 @@ def main(argv=None):
         return worker(a.code, a.spec, a.out)
     if a.cmd == "report":
         return report(a.work, a.json, a.png_dir, a.old)
+    from taichi_silo.errors import UsageError
+    from taichi_silo.scene import scene_overrides
+    try:
+        extra = scene_overrides(a.sets)
+    except UsageError as e:
+        raise SystemExit(f"crosscheck_lammps.py: {e}")
     for reading in a.reading:
         for scene in a.scene:
             for seed in a.seeds:
-                spec = protocol_spec(scene, seed, reading)
+                try:
+                    spec = protocol_spec(scene, seed, reading, extra)
+                except UsageError as e:
+                    raise SystemExit(f"crosscheck_lammps.py: {e}")
                 for code in a.codes:
                     launch(code, spec, a.work)
 
