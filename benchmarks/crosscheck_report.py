@@ -1,0 +1,166 @@
+"""The cross-check's report (benchmarks/crosscheck_lammps.py ``report``): both codes' cached runs compared per
+level and by their Janssen fits (seed mean, s.d., s.e., z of the difference), the plots of docs/validation.md
+and docs/results/crosscheck.json.  Runs in the taichi venv (the fits use taichi_silo.janssen)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from crosscheck_lammps import READINGS
+
+
+def collect(work: Path) -> dict:
+    """{(scene, reading): {code: [run, ...]}} of the finished runs in work, by seed."""
+    out: dict = {}
+    for f in sorted(work.glob("*_ours.json")) + sorted(work.glob("*_lammps.json")):
+        r = json.loads(f.read_text())
+        sp = r["spec"]
+        out.setdefault((sp["scene"], sp["reading"]), {}).setdefault(r["code"], []).append(r)
+    return out
+
+
+def stats(vals) -> tuple[float, float, float]:
+    v = np.asarray(vals, float)
+    sd = float(v.std(ddof=1)) if len(v) > 1 else float("nan")
+    return float(v.mean()), sd, sd / math.sqrt(len(v))
+
+
+def compare(runs: dict) -> dict:
+    from taichi_silo.janssen import fit_janssen
+    o, l = runs.get("ours", []), runs.get("lammps", [])
+    nlev = min([len(r["levels"]) for r in o + l] or [0])
+    rows = []
+    for i in range(nlev):
+        mt = o[0]["levels"][i]["m_t_kg"] if o else l[0]["levels"][i]["m_t_kg"]
+        row = {"level": i + 1, "m_t_kg": mt}
+        for code, rs in (("ours", o), ("lammps", l)):
+            row[code] = dict(zip(("mean", "sd", "se"), stats([r["levels"][i]["m_a_kg"] for r in rs])),
+                             seeds=len(rs), settled=all(r["levels"][i]["settled"] for r in rs),
+                             settle_time_s=float(np.mean([r["levels"][i]["settle_time_s"] for r in rs])))
+        se = math.hypot(row["ours"]["se"], row["lammps"]["se"])
+        row["diff_kg"] = row["ours"]["mean"] - row["lammps"]["mean"]
+        row["z"] = row["diff_kg"] / se if se > 0 else float("nan")
+        rows.append(row)
+    fits = {}
+    for code, rs in (("ours", o), ("lammps", l)):
+        ms = [fit_janssen([lv["m_t_kg"] for lv in r["levels"][:nlev]], [lv["m_a_kg"] for lv in r["levels"][:nlev]])
+              for r in rs]
+        mean, sd, se = stats([f.m_sat for f in ms])
+        fits[code] = dict(m_sat_mean=mean, m_sat_sd=sd, m_sat_se=se, per_seed=[f.m_sat for f in ms],
+                          fit_err=[f.m_sat_err for f in ms], saturated=[f.saturated for f in ms],
+                          seeds=[r["spec"]["seed"] for r in rs], wall_s=[r["wall_s"] for r in rs])
+    for code, rs in (("ours", o), ("lammps", l)):      # one number per seed: mean M_a / M_t over the levels
+        fits[code]["ratio_mean"], _, fits[code]["ratio_se"] = stats(
+            [np.mean([lv["m_a_kg"] / lv["m_t_kg"] for lv in r["levels"][:nlev]]) for r in rs])
+    if o and l:
+        fits["ratio_rel_diff"] = fits["ours"]["ratio_mean"] / fits["lammps"]["ratio_mean"] - 1
+        fits["ratio_z"] = ((fits["ours"]["ratio_mean"] - fits["lammps"]["ratio_mean"])
+                           / math.hypot(fits["ours"]["ratio_se"], fits["lammps"]["ratio_se"]))
+        se = math.hypot(fits["ours"]["m_sat_se"], fits["lammps"]["m_sat_se"])
+        d = fits["ours"]["m_sat_mean"] - fits["lammps"]["m_sat_mean"]
+        fits["rel_diff"] = d / fits["lammps"]["m_sat_mean"]
+        fits["z"] = d / se if se > 0 else float("nan")
+    return dict(levels=rows, janssen=fits, positions_match=all(r["positions_match"] for r in o),
+                spec={k: v for k, v in (o or l)[0]["spec"].items()} if o or l else {})
+
+
+def plot(scene: str, res: dict, png: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from taichi_silo.janssen import janssen_mass
+    readings = [r for r in READINGS if (scene, r) in res]
+    fig, axes = plt.subplots(2, len(readings), figsize=(5.2 * len(readings), 6.4), squeeze=False,
+                             gridspec_kw={"height_ratios": [2.2, 1]}, sharex="col")
+    for k, reading in enumerate(readings):
+        ax, dx = axes[0][k], axes[1][k]
+        c = res[(scene, reading)]
+        mt = np.array([r["m_t_kg"] for r in c["levels"]])
+        ax.plot([0, mt.max()], [0, mt.max()], color="0.7", lw=0.8, ls=":", label="hydrostatic M_a = M_t")
+        for code, col in (("ours", "C0"), ("lammps", "C3")):
+            mu = np.array([r[code]["mean"] for r in c["levels"]])
+            sd = np.array([r[code]["sd"] for r in c["levels"]])
+            if not np.all(np.isfinite(mu)):
+                continue
+            j = c["janssen"][code]
+            ax.fill_between(mt, mu - sd, mu + sd, color=col, alpha=0.25, lw=0)
+            ax.plot(mt, mu, "o-", color=col, ms=4, label=f"{code} ({c['levels'][0][code]['seeds']} seeds): "
+                    f"M_sat {1e3 * j['m_sat_mean']:.0f} +- {1e3 * j['m_sat_se']:.0f} g")
+            x = np.linspace(0, mt.max(), 100)
+            ax.plot(x, janssen_mass(x, j["m_sat_mean"]), color=col, lw=0.8, ls="--")
+        ax.set_title(f"{scene}: {reading}", fontsize=10)
+        ax.set_ylabel("apparent mass M_a (kg)")
+        ax.legend(fontsize=7, loc="upper left")
+        diff = np.array([1e3 * r["diff_kg"] for r in c["levels"]])
+        se = np.array([1e3 * math.hypot(r["ours"]["se"], r["lammps"]["se"]) for r in c["levels"]])
+        dx.fill_between(mt, -2 * se, 2 * se, color="0.8", lw=0, label="+-2 combined s.e.")
+        dx.axhline(0, color="0.5", lw=0.6)
+        dx.plot(mt, diff, "ko-", ms=3, label="ours - LAMMPS")
+        dx.set_xlabel("filled mass M_t (kg)")
+        dx.set_ylabel("M_a difference (g)")
+        dx.legend(fontsize=7, loc="lower left")
+    fig.suptitle("taichi_silo vs LAMMPS, identical protocol: seed mean, band +-1 seed s.d., "
+                 "dashed: Janssen fit", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def old_protocol(files: list, ref: dict) -> list:
+    """lammps_ref.py fill runs (its own protocol) against the identical-protocol LAMMPS levels ``ref``."""
+    runs = [json.loads(Path(f).read_text())["batches"] for f in files]
+    rows = []
+    for i, lv in enumerate(ref["levels"][:min(len(r) for r in runs)]):
+        mean, sd, se = stats([r[i]["base_force_N"] / 9.81 for r in runs])
+        z = (mean - lv["lammps"]["mean"]) / math.hypot(se, lv["lammps"]["se"])
+        rows.append(dict(level=i + 1, m_t_kg=lv["m_t_kg"], old_mean=mean, old_sd=sd, old_seeds=len(runs),
+                         new_mean=lv["lammps"]["mean"], new_sd=lv["lammps"]["sd"], z=z))
+        print(f"| {i + 1} | {1e3 * lv['m_t_kg']:.1f} | {1e3 * mean:.1f} | {1e3 * sd:.1f} | "
+              f"{1e3 * lv['lammps']['mean']:.1f} | {1e3 * lv['lammps']['sd']:.1f} | "
+              f"{1e3 * (mean - lv['lammps']['mean']):+.2f} | {z:+.2f} |")
+    return rows
+
+
+def report(work: Path, json_out: Path, png_dir: Path, old: list = ()) -> dict:
+    raw = collect(work)
+    res = {k: compare(v) for k, v in raw.items()}
+    for scene in sorted({k[0] for k in res}):
+        plot(scene, res, png_dir / f"validation_{scene}.png")
+    doc = {f"{s}/{r}": v for (s, r), v in sorted(res.items())}
+    if old and ("paper", "as_poured") in res:
+        print("\n| level | M_t (g) | lammps_ref fill M_a (g) | s.d. | identical protocol (g) | s.d. | diff (g) | z |\n"
+              "|---|---|---|---|---|---|---|---|")
+        doc["paper/as_poured/lammps_ref_protocol"] = old_protocol(old, res[("paper", "as_poured")])
+    json_out.parent.mkdir(parents=True, exist_ok=True)
+    json_out.write_text(json.dumps(doc, indent=1, default=float))
+    print("\n| scene / reading | ours M_sat (g) | s.d. | s.e. | LAMMPS M_sat (g) | s.d. | s.e. | ours - LAMMPS | z "
+          "| mean M_a/M_t: ours | LAMMPS | ours - LAMMPS | z |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for key, c in doc.items():
+        j = c["janssen"] if isinstance(c, dict) else {}
+        if "z" in j:
+            o, l = j["ours"], j["lammps"]
+            print(f"| {key} | {1e3 * o['m_sat_mean']:.1f} | {1e3 * o['m_sat_sd']:.1f} | {1e3 * o['m_sat_se']:.1f} | "
+                  f"{1e3 * l['m_sat_mean']:.1f} | {1e3 * l['m_sat_sd']:.1f} | {1e3 * l['m_sat_se']:.1f} | "
+                  f"{100 * j['rel_diff']:+.1f} % | {j['z']:+.2f} | {o['ratio_mean']:.4f} | {l['ratio_mean']:.4f} | "
+                  f"{100 * j['ratio_rel_diff']:+.2f} % | {j['ratio_z']:+.2f} |")
+    for key, c in doc.items():
+        if not isinstance(c, dict):
+            continue
+        print(f"\n### {key}\n\n| level | M_t (g) | ours M_a (g) | s.d. | LAMMPS M_a (g) | s.d. | ours - LAMMPS (g) "
+              "| combined s.e. (g) | z |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for r in c["levels"]:
+            o, l = r["ours"], r["lammps"]
+            print(f"| {r['level']} | {1e3 * r['m_t_kg']:.1f} | {1e3 * o['mean']:.1f} | {1e3 * o['sd']:.1f} | "
+                  f"{1e3 * l['mean']:.1f} | {1e3 * l['sd']:.1f} | {1e3 * r['diff_kg']:+.2f} | "
+                  f"{1e3 * math.hypot(o['se'], l['se']):.2f} | {r['z']:+.2f} |")
+        j = c["janssen"]
+        if "z" in j:
+            print(f"\nM_sat: ours {1e3 * j['ours']['m_sat_mean']:.1f} +- {1e3 * j['ours']['m_sat_se']:.1f} g, LAMMPS "
+                  f"{1e3 * j['lammps']['m_sat_mean']:.1f} +- {1e3 * j['lammps']['m_sat_se']:.1f} g (s.e.), "
+                  f"diff {100 * j['rel_diff']:+.1f} %, z {j['z']:+.2f}; positions match: {c['positions_match']}")
+    return doc
