@@ -299,8 +299,10 @@ class Schedules:
                     if self.team[T_TIMEOUT] != 0:
                         go = 0
                     elif self.nl.state[S_NEED] != 0:
+                        go = 0
                         if ti.static(self.inline_build):
                             if inline != 0 and done < count:
+                                go = 1
                                 if ph == 1:     # the positions back to x, each block its grains (see _xr)
                                     for i in range(lo, hi):
                                         self.x[i] = self.x_old[i]
@@ -311,10 +313,6 @@ class Schedules:
                                     self._rebuild_inline(n, nz)
                                 target += self.threads
                                 self._barrier(target)
-                            else:
-                                go = 0
-                        else:
-                            go = 0
                 if ph == 1:       # the positions are in x_old: back to x (this block's grains; see _xr)
                     for i in range(lo, hi):
                         self.x[i] = self.x_old[i]
