@@ -67,22 +67,21 @@ class Rebuild:
         """Rebuild the Verlet list at the next step whatever the grains' motion (tests)."""
         self._need = True
 
+    @ti.func
+    def _rebuild_list(self, n, nz, serial: ti.template(), renumbered: ti.template()):
+        """The Verlet list's rebuild of the first n grains (neighbours.py ``rebuild``); ``renumbered``: after
+        ``_sort``, each pair's history is looked up under the slots its grains had before."""
+        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
+                        self.grain_friction, self.rolling, serial, self.perm, renumbered)
+
     @ti.kernel
     def _rebuild(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
-        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
-                        self.grain_friction, self.rolling, serial, self.perm, False)
-
-    @ti.func
-    def _rebuild_inline(self, n, nz):
-        """``_rebuild`` with serial loops, inside another kernel's loop (the team loop's thread 0)."""
-        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
-                        self.grain_friction, self.rolling, True, self.perm, False)
+        self._rebuild_list(n, nz, serial, False)
 
     @ti.kernel
     def _rebuild_sorted(self, n: ti.i32, nz: ti.i32, serial: ti.template()):
-        """The rebuild after ``_sort``: each pair's history is looked up under the slots its grains had before."""
-        self.nl.rebuild(self.x, self.radius, n, nz, self._spring, self._roll, self.fpair, self._mpair,
-                        self.grain_friction, self.rolling, serial, self.perm, True)
+        """The rebuild after ``_sort``."""
+        self._rebuild_list(n, nz, serial, True)
 
     @ti.kernel
     def _sort(self, n: ti.i32, nz: ti.i32):

@@ -310,7 +310,7 @@ class Schedules:
                                 target += self.threads
                                 self._barrier(target)
                                 if t == 0:      # clears the flag: every block read it before the barrier
-                                    self._rebuild_inline(n, nz)
+                                    self._rebuild_list(n, nz, True, False)   # the host's serial rebuild
                                 target += self.threads
                                 self._barrier(target)
                 if ph == 1:       # the positions are in x_old: back to x (this block's grains; see _xr)
