@@ -150,8 +150,7 @@ def lammps_setup(spec: dict) -> list[str]:
             f"{spec['H'] + 0.1:.15g} units box", "create_box 1 box",
             f"neighbor {0.1 * d:.15g} bin", "neigh_modify delay 0 every 1 check yes",
             f"timestep {spec['dt']:.15g}",
-            f"pair_style gran/hooke/history {kn:.15g} {kt:.15g} {gamma_n:.15g} {xt * gamma_n:.15g} "
-            f"{p['grain_grain']['friction']:.15g} 1 limit_damping", "pair_coeff * *",
+            *pair_lines(spec, gamma_n),
             "variable z0 internal 0.0", "variable t0 internal 0.0", "variable vb internal 0.0",
             "variable zb equal v_z0-v_vb*(time-v_t0)",
             "region base plane 0 0 0 0 0 1 side in move NULL NULL v_zb units box",
@@ -162,6 +161,24 @@ def lammps_setup(spec: dict) -> list[str]:
             "compute ke all ke", "compute rke all erotate/sphere",
             f"variable pe_i atom mass*{spec['g']:.15g}*(z-v_zb)", "compute pe all reduce sum v_pe_i",
             "compute zmax all reduce max z", "thermo 100000", "thermo_style custom step atoms c_ke c_fb"]
+
+
+LAMMPS_PAIRS = ("gran/hooke/history", "granular")
+
+
+def pair_lines(spec: dict, gamma_n: float) -> list[str]:
+    """The grain pairs' law.  ``gran/hooke/history`` (the default) adds v_t dt to the stored spring, then
+    projects it into the tangent plane without rescaling; ``granular`` (``hooke ... damping mass_velocity
+    tangential linear_history``, the walls' model) rotates it keeping its length, then adds v_t dt, as ours
+    does.  The same constants: gamma_n per unit m_eff, tangential damping xt = etat_ratio of the normal."""
+    g = spec["pairs"]["grain_grain"]
+    kn, kt, xt = spec["k_n"], spec["k_t"], spec["etat_ratio"]
+    if spec.get("lammps_pair", LAMMPS_PAIRS[0]) == "granular":
+        return ["pair_style granular",
+                f"pair_coeff * * hooke {kn:.15g} {gamma_n:.15g} damping mass_velocity tangential linear_history "
+                f"{kt:.15g} {xt:.15g} {g['friction']:.15g} limit_damping"]
+    return [f"pair_style gran/hooke/history {kn:.15g} {kt:.15g} {gamma_n:.15g} {xt * gamma_n:.15g} "
+            f"{g['friction']:.15g} 1 limit_damping", "pair_coeff * *"]
 
 
 class Lammps:
@@ -290,9 +307,11 @@ def launch(code: str, spec: dict, work: Path) -> dict:
     out = work / f"{t}_{code}.json"
     if out.exists():
         done = json.loads(out.read_text())
-        if done.get("spec", {}).get("overrides") != spec["overrides"]:
-            raise SystemExit(f"{out}: a run with overrides {done.get('spec', {}).get('overrides')} is already "
-                             f"there, this one has {spec['overrides']}: give another --work")
+        have = done.get("spec", {})
+        if have.get("overrides") != spec["overrides"] or have.get("lammps_pair") != spec.get("lammps_pair"):
+            raise SystemExit(f"{out}: a run with overrides {have.get('overrides')}, LAMMPS pair "
+                             f"{have.get('lammps_pair')} is already there, this one has {spec['overrides']}, "
+                             f"{spec.get('lammps_pair')}: give another --work")
         return done
     spec_file = work / f"{t}.spec.json"
     spec_file.write_text(json.dumps(spec))
@@ -320,6 +339,10 @@ def main(argv=None):
     r.add_argument("--set", action="append", default=[], dest="sets", metavar="TABLE.KEY=VALUE",
                    help="a scene override for both codes, as the CLI's --set (e.g. time.dt=5e-6: both codes at "
                         "half the step); give such runs their own --work")
+    r.add_argument("--lammps-pair", choices=LAMMPS_PAIRS, default=None,
+                   help="LAMMPS's grain-pair style (default gran/hooke/history; granular: linear_history, whose "
+                        "stored spring is rotated keeping its length, as ours); a LAMMPS-only variant, give it its "
+                        "own --work")
     w = sub.add_parser("worker")
     w.add_argument("code")
     w.add_argument("spec", type=Path)
@@ -330,12 +353,15 @@ def main(argv=None):
     rp.add_argument("--png-dir", type=Path, default=REPO / "docs")
     rp.add_argument("--old", nargs="*", default=[], help="lammps_ref.py --packing fill JSON outputs (paper, "
                     "as poured, its own protocol) to set against the identical-protocol LAMMPS levels")
+    rp.add_argument("--pool", nargs="*", default=[], type=Path,
+                    help="work folders of shorter fills (run with --set grains.count=..., the same batches) whose "
+                         "seeds join the main runs' first levels in a pooled per-level table")
     a = ap.parse_args(argv)
     if a.cmd == "worker":
         return worker(a.code, a.spec, a.out)
     if a.cmd == "report":
         from crosscheck_report import report
-        return report(a.work, a.json, a.png_dir, a.old)
+        return report(a.work, a.json, a.png_dir, a.old, a.pool)
     from taichi_silo.errors import UsageError
     from taichi_silo.scene import scene_overrides
     try:
@@ -349,6 +375,8 @@ def main(argv=None):
                     spec = protocol_spec(scene, seed, reading, extra)
                 except UsageError as e:
                     raise SystemExit(f"crosscheck_lammps.py: {e}")
+                if a.lammps_pair:
+                    spec["lammps_pair"] = a.lammps_pair
                 for code in a.codes:
                     launch(code, spec, a.work)
 

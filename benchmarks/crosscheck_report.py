@@ -28,10 +28,8 @@ def stats(vals) -> tuple[float, float, float]:
     return float(v.mean()), sd, sd / math.sqrt(len(v))
 
 
-def compare(runs: dict) -> dict:
-    from taichi_silo.janssen import fit_janssen
-    o, l = runs.get("ours", []), runs.get("lammps", [])
-    nlev = min([len(r["levels"]) for r in o + l] or [0])
+def level_rows(o: list, l: list, nlev: int) -> list:
+    """Per level: each code's seed mean, s.d., s.e. of M_a, the difference and its z."""
     rows = []
     for i in range(nlev):
         mt = o[0]["levels"][i]["m_t_kg"] if o else l[0]["levels"][i]["m_t_kg"]
@@ -44,6 +42,14 @@ def compare(runs: dict) -> dict:
         row["diff_kg"] = row["ours"]["mean"] - row["lammps"]["mean"]
         row["z"] = row["diff_kg"] / se if se > 0 else float("nan")
         rows.append(row)
+    return rows
+
+
+def compare(runs: dict) -> dict:
+    from taichi_silo.janssen import fit_janssen
+    o, l = runs.get("ours", []), runs.get("lammps", [])
+    nlev = min([len(r["levels"]) for r in o + l] or [0])
+    rows = level_rows(o, l, nlev)
     fits = {}
     for code, rs in (("ours", o), ("lammps", l)):
         ms = [fit_janssen([lv["m_t_kg"] for lv in r["levels"][:nlev]], [lv["m_a_kg"] for lv in r["levels"][:nlev]])
@@ -65,6 +71,38 @@ def compare(runs: dict) -> dict:
         fits["z"] = d / se if se > 0 else float("nan")
     return dict(levels=rows, janssen=fits, positions_match=all(r["positions_match"] for r in o),
                 spec={k: v for k, v in (o or l)[0]["spec"].items()} if o or l else {})
+
+
+SAME_RUN = ("scene", "reading", "dt", "k_n", "k_t", "pairs", "settle_ratio", "settle_min_time", "check_every",
+            "sample_every", "average_window", "base_drop", "pour_height")
+
+
+def pooled(raw: dict, pool: list) -> dict:
+    """The first levels with more seeds: runs of shorter fills (``--set grains.count=...``, the same batch
+    size) in the ``pool`` folders join the main runs' seeds level by level.  A level measured before the
+    next batch is poured is the same level in a fill of any length, so the pooled levels are the same
+    quantity; a pool run whose protocol differs in any other value (``SAME_RUN``) is refused."""
+    out = {}
+    extra = [collect(Path(d)) for d in pool]
+    for key, codes in raw.items():
+        add = [e[key] for e in extra if key in e]
+        if not add:
+            continue
+        nlev = min(len(r["levels"]) for e in add for rs in e.values() for r in rs)
+        merged = {}
+        for code, rs in codes.items():
+            ref = rs[0]["spec"]
+            seen = {r["spec"]["seed"] for r in rs}
+            more = [r for e in add for r in e.get(code, [])]
+            for r in more:
+                bad = [k for k in SAME_RUN if r["spec"].get(k) != ref.get(k)]
+                if bad or r["spec"]["seed"] in seen:
+                    raise SystemExit(f"--pool: {key} {code} seed {r['spec']['seed']}: "
+                                     + (f"differs from the main runs in {bad}" if bad else "seed already in the main runs"))
+                seen.add(r["spec"]["seed"])
+            merged[code] = rs + more
+        out[key] = dict(levels=level_rows(merged.get("ours", []), merged.get("lammps", []), nlev), seeds={k: sorted(r["spec"]["seed"] for r in v) for k, v in merged.items()})
+    return out
 
 
 def plot(scene: str, res: dict, png: Path) -> None:
@@ -124,9 +162,10 @@ def old_protocol(files: list, ref: dict) -> list:
     return rows
 
 
-def report(work: Path, json_out: Path, png_dir: Path, old: list = ()) -> dict:
+def report(work: Path, json_out: Path, png_dir: Path, old: list = (), pool: list = ()) -> dict:
     raw = collect(work)
     res = {k: compare(v) for k, v in raw.items()}
+    first = pooled(raw, pool) if pool else {}
     for scene in sorted({k[0] for k in res}):
         plot(scene, res, png_dir / f"validation_{scene}.png")
     doc = {f"{s}/{r}": v for (s, r), v in sorted(res.items())}
@@ -134,13 +173,15 @@ def report(work: Path, json_out: Path, png_dir: Path, old: list = ()) -> dict:
         print("\n| level | M_t (g) | lammps_ref fill M_a (g) | s.d. | identical protocol (g) | s.d. | diff (g) | z |\n"
               "|---|---|---|---|---|---|---|---|")
         doc["paper/as_poured/lammps_ref_protocol"] = old_protocol(old, res[("paper", "as_poured")])
+    for (scene, reading), c in sorted(first.items()):
+        doc[f"{scene}/{reading}/first_levels_pooled"] = c
     json_out.parent.mkdir(parents=True, exist_ok=True)
     json_out.write_text(json.dumps(doc, indent=1, default=float))
     print("\n| scene / reading | ours M_sat (g) | s.d. | s.e. | LAMMPS M_sat (g) | s.d. | s.e. | ours - LAMMPS | z "
           "| mean M_a/M_t: ours | LAMMPS | ours - LAMMPS | z |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for key, c in doc.items():
-        j = c["janssen"] if isinstance(c, dict) else {}
+        j = c.get("janssen", {}) if isinstance(c, dict) else {}
         if "z" in j:
             o, l = j["ours"], j["lammps"]
             print(f"| {key} | {1e3 * o['m_sat_mean']:.1f} | {1e3 * o['m_sat_sd']:.1f} | {1e3 * o['m_sat_se']:.1f} | "
@@ -150,7 +191,9 @@ def report(work: Path, json_out: Path, png_dir: Path, old: list = ()) -> dict:
     for key, c in doc.items():
         if not isinstance(c, dict):
             continue
-        print(f"\n### {key}\n\n| level | M_t (g) | ours M_a (g) | s.d. | LAMMPS M_a (g) | s.d. | ours - LAMMPS (g) "
+        seeds = (f" (seeds: ours {len(c['seeds']['ours'])}, LAMMPS {len(c['seeds']['lammps'])})"
+                 if "seeds" in c else "")
+        print(f"\n### {key}{seeds}\n\n| level | M_t (g) | ours M_a (g) | s.d. | LAMMPS M_a (g) | s.d. | ours - LAMMPS (g) "
               "| combined s.e. (g) | z |")
         print("|---|---|---|---|---|---|---|---|---|")
         for r in c["levels"]:
@@ -158,7 +201,7 @@ def report(work: Path, json_out: Path, png_dir: Path, old: list = ()) -> dict:
             print(f"| {r['level']} | {1e3 * r['m_t_kg']:.1f} | {1e3 * o['mean']:.1f} | {1e3 * o['sd']:.1f} | "
                   f"{1e3 * l['mean']:.1f} | {1e3 * l['sd']:.1f} | {1e3 * r['diff_kg']:+.2f} | "
                   f"{1e3 * math.hypot(o['se'], l['se']):.2f} | {r['z']:+.2f} |")
-        j = c["janssen"]
+        j = c.get("janssen", {})
         if "z" in j:
             print(f"\nM_sat: ours {1e3 * j['ours']['m_sat_mean']:.1f} +- {1e3 * j['ours']['m_sat_se']:.1f} g, LAMMPS "
                   f"{1e3 * j['lammps']['m_sat_mean']:.1f} +- {1e3 * j['lammps']['m_sat_se']:.1f} g (s.e.), "

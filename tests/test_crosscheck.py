@@ -50,6 +50,11 @@ def test_lammps_input_carries_our_constants(scene):
         assert float(w[i + 9]) == pytest.approx(p.friction) and w[i + 10] == "limit_damping"
         assert w[-1] == "contacts"
     assert "move NULL NULL v_zb" in " ".join(_line(cmds, "region base"))
+    # the grain-pair variant (--lammps-pair granular): the walls' model with the same constants as above
+    g = _line(X.lammps_setup(dict(sp, lammps_pair="granular")), "pair_coeff")
+    assert g[3:4] + g[6:10] + g[13:] == ["hooke", "damping", "mass_velocity", "tangential", "linear_history",
+                                         "limit_damping"]
+    assert [float(v) for v in g[4:6] + g[10:13]] == pytest.approx([kn, gn, kt, m.etat_ratio, mu], rel=1e-12)
     f = sc.fill
     assert (sp["dt"], sp["check_every"], sp["sample_every"], sp["settle_ratio"], sp["settle_min_time"],
             sp["average_window"], sp["base_drop_speed"]) == (sc.time.dt, f.check_every, f.sample_every,
@@ -86,3 +91,49 @@ def test_lammps_one_batch_weighs_its_grains(tmp_path):
                     str(tmp_path / "out.json")], env=env, check=True, timeout=300)
     lv = json.loads((tmp_path / "out.json").read_text())["levels"]
     assert len(lv) == 1 and lv[0]["m_a_kg"] == pytest.approx(lv[0]["m_t_kg"], rel=0.02)
+
+
+def test_pooled_first_levels_join_the_seeds_and_refuse_another_protocol(tmp_path):
+    """The report's pooled table: shorter fills' seeds join the main runs' first levels (mean and s.e. as a
+    direct computation over the union of seeds), and a run of another protocol or a repeated seed is refused."""
+    import json
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import crosscheck_report as R
+    rng = np.random.default_rng(5)
+    spec = dict(scene="paper", reading="as_poured", dt=1e-5, k_n=4160.0, k_t=1188.6, pairs={}, settle_ratio=1e-5,
+                settle_min_time=0.05, check_every=200, sample_every=10, average_window=0.02, base_drop=2e-4,
+                pour_height=0.02)
+    vals = {}
+
+    def write(folder, code, seed, nlev, **change):
+        lv = [dict(level=i + 1, m_t_kg=0.07 * (i + 1), m_a_kg=float(0.07 * (i + 1) * rng.uniform(0.9, 1.0)),
+                   settled=True, settle_time_s=0.3) for i in range(nlev)]
+        vals.setdefault(code, []).append(lv[0]["m_a_kg"])
+        d = folder / f"s{seed}_{code}.json"
+        folder.mkdir(exist_ok=True)
+        d.write_text(json.dumps(dict(code=code, levels=lv, spec=dict(spec, seed=seed, **change))))
+
+    main, short = tmp_path / "main", tmp_path / "short"
+    for s in range(1, 4):
+        for code in ("ours", "lammps"):
+            write(main, code, s, 3)
+    for s in range(4, 9):
+        for code in ("ours", "lammps"):
+            write(short, code, s, 1)
+    out = R.pooled(R.collect(main), [short])[("paper", "as_poured")]
+    assert len(out["levels"]) == 1 and out["seeds"]["ours"] == list(range(1, 9))
+    row = out["levels"][0]
+    for code in ("ours", "lammps"):
+        v = np.array(vals[code])
+        assert row[code]["mean"] == pytest.approx(v.mean(), rel=1e-12)
+        assert row[code]["se"] == pytest.approx(v.std(ddof=1) / math.sqrt(len(v)), rel=1e-12)
+    assert row["z"] == pytest.approx((row["ours"]["mean"] - row["lammps"]["mean"])
+                                     / math.hypot(row["ours"]["se"], row["lammps"]["se"]), rel=1e-12)
+    other = tmp_path / "other"
+    write(other, "ours", 9, 1, dt=5e-6)
+    with pytest.raises(SystemExit, match="dt"):
+        R.pooled(R.collect(main), [other])
+    again = tmp_path / "again"
+    write(again, "ours", 2, 1)
+    with pytest.raises(SystemExit, match="seed already"):
+        R.pooled(R.collect(main), [again])
