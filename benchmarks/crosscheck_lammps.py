@@ -353,6 +353,12 @@ def main(argv=None):
     rp.add_argument("--png-dir", type=Path, default=REPO / "docs")
     rp.add_argument("--old", nargs="*", default=[], help="lammps_ref.py --packing fill JSON outputs (paper, "
                     "as poured, its own protocol) to set against the identical-protocol LAMMPS levels")
+    rp.add_argument("--steps", nargs="*", default=[], type=Path,
+                    help="work folders of LAMMPS-only paper as-poured runs, each with one more override on the way "
+                         "from the identical protocol to lammps_ref.py's (--old): one column each")
+    rp.add_argument("--variants", nargs="*", default=[], type=Path,
+                    help="work folders of LAMMPS-only variant runs (run --lammps-pair ...), each compared with the "
+                         "default LAMMPS runs of the same seeds (main and --pool folders)")
     rp.add_argument("--pool", nargs="*", default=[], type=Path,
                     help="work folders of shorter fills (run with --set grains.count=..., the same batches) whose "
                          "seeds join the main runs' first levels in a pooled per-level table")
@@ -361,7 +367,7 @@ def main(argv=None):
         return worker(a.code, a.spec, a.out)
     if a.cmd == "report":
         from crosscheck_report import report
-        return report(a.work, a.json, a.png_dir, a.old, a.pool)
+        return report(a.work, a.json, a.png_dir, a.old, a.pool, a.steps, a.variants)
     from taichi_silo.errors import UsageError
     from taichi_silo.scene import scene_overrides
     try:

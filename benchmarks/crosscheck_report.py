@@ -105,6 +105,37 @@ def pooled(raw: dict, pool: list) -> dict:
     return out
 
 
+def variants(raw: dict, pool: list, dirs: list) -> list:
+    """LAMMPS-only variant runs (e.g. ``run --lammps-pair granular``) against the default LAMMPS runs of the same
+    scene, reading and seeds (from the main work folder and the ``pool`` folders), level by level."""
+    default: dict = {}
+    for src in [raw] + [collect(Path(d)) for d in pool]:
+        for key, codes in src.items():
+            for r in codes.get("lammps", []):
+                default.setdefault(key, {})[r["spec"]["seed"]] = r
+    rows = []
+    for d in dirs:
+        for key, codes in sorted(collect(Path(d)).items()):
+            var = codes.get("lammps", [])
+            ref = [default[key][r["spec"]["seed"]] for r in var]        # a seed the default lacks: KeyError
+            name = var[0]["spec"].get("lammps_pair") or "variant"
+            for i in range(min(len(r["levels"]) for r in var + ref)):
+                a, b = (stats([r["levels"][i]["m_a_kg"] for r in rs]) for rs in (ref, var))
+                e = math.hypot(a[2], b[2])
+                rows.append(dict(scene=key[0], reading=key[1], level=i + 1, variant=name, seeds=len(var),
+                                 default=a, changed=b, diff_kg=b[0] - a[0], z=(b[0] - a[0]) / e))
+    if rows:
+        print("\n| case | seeds | LAMMPS default M_a (g) | variant M_a (g) | variant - default (g) | z |\n"
+              "|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scene']} / {r['reading']}, level {r['level']} ({r['variant']}) | {r['seeds']} | "
+              f"{1e3 * r['default'][0]:.1f} +- {1e3 * r['default'][2]:.2f} | "
+              f"{1e3 * r['changed'][0]:.1f} +- {1e3 * r['changed'][2]:.2f} | "
+              f"{1e3 * r['diff_kg']:+.2f} +- {1e3 * math.hypot(r['default'][2], r['changed'][2]):.2f} | "
+              f"{r['z']:+.2f} |")
+    return rows
+
+
 def plot(scene: str, res: dict, png: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -147,22 +178,39 @@ def plot(scene: str, res: dict, png: Path) -> None:
     plt.close(fig)
 
 
-def old_protocol(files: list, ref: dict) -> list:
-    """lammps_ref.py fill runs (its own protocol) against the identical-protocol LAMMPS levels ``ref``."""
-    runs = [json.loads(Path(f).read_text())["batches"] for f in files]
+def old_protocol(files: list, ref: dict, steps: list = ()) -> list:
+    """LAMMPS from the identical protocol to lammps_ref.py's own fill protocol (``files``: its ``--packing fill``
+    outputs), one difference at a time: each of ``steps`` is a work folder of LAMMPS runs of the same scene and
+    reading with one more override (e.g. ``--set fill.settle_min_time=0``), compared with the column before it."""
+    cols = [("identical protocol", [r["levels"] for r in ref["runs"]])]
+    for d in steps:
+        runs = collect(Path(d)).get((ref["spec"]["scene"], ref["spec"]["reading"]), {}).get("lammps", [])
+        extra = {k: v for k, v in runs[0]["spec"]["overrides"].items() if ref["spec"]["overrides"].get(k) != v}
+        cols.append((" ".join(f"{k}={v}" for k, v in extra.items()), [r["levels"] for r in runs]))
+    cols.append(("lammps_ref fill", [[dict(m_a_kg=b["base_force_N"] / 9.81) for b in json.loads(Path(f).read_text())
+                                       ["batches"]] for f in files]))
+    nlev = min(len(r) for _, runs in cols for r in runs)
+    print("\n| level | M_t (g) | " + " | ".join(f"{name} (g), seeds {len(runs)}" + (" | diff (z)" if k else "")
+                                         for k, (name, runs) in enumerate(cols)) + " |")
+    print("|---|---|" + "---|" * (2 * len(cols) - 1))
     rows = []
-    for i, lv in enumerate(ref["levels"][:min(len(r) for r in runs)]):
-        mean, sd, se = stats([r[i]["base_force_N"] / 9.81 for r in runs])
-        z = (mean - lv["lammps"]["mean"]) / math.hypot(se, lv["lammps"]["se"])
-        rows.append(dict(level=i + 1, m_t_kg=lv["m_t_kg"], old_mean=mean, old_sd=sd, old_seeds=len(runs),
-                         new_mean=lv["lammps"]["mean"], new_sd=lv["lammps"]["sd"], z=z))
-        print(f"| {i + 1} | {1e3 * lv['m_t_kg']:.1f} | {1e3 * mean:.1f} | {1e3 * sd:.1f} | "
-              f"{1e3 * lv['lammps']['mean']:.1f} | {1e3 * lv['lammps']['sd']:.1f} | "
-              f"{1e3 * (mean - lv['lammps']['mean']):+.2f} | {z:+.2f} |")
+    for i in range(nlev):
+        st = [stats([r[i]["m_a_kg"] for r in runs]) for _, runs in cols]
+        row = dict(level=i + 1, m_t_kg=ref["levels"][i]["m_t_kg"],
+                   columns=[dict(name=name, mean=m, sd=sd, se=se, seeds=len(runs))
+                            for (name, runs), (m, sd, se) in zip(cols, st)])
+        cells = [f"{1e3 * st[0][0]:.1f} +- {1e3 * st[0][2]:.1f}"]
+        for k in range(1, len(cols)):
+            d, e = st[k][0] - st[k - 1][0], math.hypot(st[k][2], st[k - 1][2])
+            row["columns"][k].update(diff_kg=d, z=d / e)
+            cells += [f"{1e3 * st[k][0]:.1f} +- {1e3 * st[k][2]:.1f}", f"{1e3 * d:+.1f} ({d / e:+.1f})"]
+        print(f"| {i + 1} | {1e3 * row['m_t_kg']:.1f} | " + " | ".join(cells) + " |")
+        rows.append(row)
     return rows
 
 
-def report(work: Path, json_out: Path, png_dir: Path, old: list = (), pool: list = ()) -> dict:
+def report(work: Path, json_out: Path, png_dir: Path, old: list = (), pool: list = (), steps: list = (),
+           variant_dirs: list = ()) -> dict:
     raw = collect(work)
     res = {k: compare(v) for k, v in raw.items()}
     first = pooled(raw, pool) if pool else {}
@@ -170,11 +218,12 @@ def report(work: Path, json_out: Path, png_dir: Path, old: list = (), pool: list
         plot(scene, res, png_dir / f"validation_{scene}.png")
     doc = {f"{s}/{r}": v for (s, r), v in sorted(res.items())}
     if old and ("paper", "as_poured") in res:
-        print("\n| level | M_t (g) | lammps_ref fill M_a (g) | s.d. | identical protocol (g) | s.d. | diff (g) | z |\n"
-              "|---|---|---|---|---|---|---|---|")
-        doc["paper/as_poured/lammps_ref_protocol"] = old_protocol(old, res[("paper", "as_poured")])
+        ref = dict(res[("paper", "as_poured")], runs=raw[("paper", "as_poured")]["lammps"])
+        doc["paper/as_poured/lammps_ref_protocol"] = old_protocol(old, ref, steps)
     for (scene, reading), c in sorted(first.items()):
         doc[f"{scene}/{reading}/first_levels_pooled"] = c
+    if variant_dirs:
+        doc["lammps_variants"] = variants(raw, pool, variant_dirs)
     json_out.parent.mkdir(parents=True, exist_ok=True)
     json_out.write_text(json.dumps(doc, indent=1, default=float))
     print("\n| scene / reading | ours M_sat (g) | s.d. | s.e. | LAMMPS M_sat (g) | s.d. | s.e. | ours - LAMMPS | z "
