@@ -280,7 +280,7 @@ def plot_convergence(rows, path: Path, title: str) -> bool:
 def table_markdown(rows) -> str:
     """accuracy.csv as the markdown table of docs/accuracy.md."""
     head = ("| setting | dt (s) | dt / dt_stable | steps per contact | wall time (s) | x baseline | steps x baseline | "
-            "M_a rms error | M_a seed spread | wall-share error, last level | M_sat (g) +- s.e. | "
+            "M_a rms error | M_a seed spread | M_a error / wall load, last level | M_sat (g) +- s.e. | "
             "M_sat error +- s.e. (z) | M_sat seed spread | collision check | Pareto |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
