@@ -77,6 +77,13 @@ SAME_RUN = ("scene", "reading", "dt", "k_n", "k_t", "pairs", "settle_ratio", "se
             "sample_every", "average_window", "base_drop", "pour_height")
 
 
+def same_protocol(where: str, ref: dict, run: dict) -> None:
+    """Refuse (one line) a run whose protocol differs from ``ref``'s spec in any ``SAME_RUN`` value."""
+    bad = [k for k in SAME_RUN if run["spec"].get(k) != ref.get(k)]
+    if bad:
+        raise SystemExit(f"{where}: seed {run['spec']['seed']} differs from the runs it joins in {bad}")
+
+
 def pooled(raw: dict, pool: list) -> dict:
     """The first levels with more seeds: runs of shorter fills (``--set grains.count=...``, the same batch
     size) in the ``pool`` folders join the main runs' seeds level by level.  A level measured before the
@@ -91,23 +98,23 @@ def pooled(raw: dict, pool: list) -> dict:
         nlev = min(len(r["levels"]) for e in add for rs in e.values() for r in rs)
         merged = {}
         for code, rs in codes.items():
-            ref = rs[0]["spec"]
             seen = {r["spec"]["seed"] for r in rs}
             more = [r for e in add for r in e.get(code, [])]
             for r in more:
-                bad = [k for k in SAME_RUN if r["spec"].get(k) != ref.get(k)]
-                if bad or r["spec"]["seed"] in seen:
-                    raise SystemExit(f"--pool: {key} {code} seed {r['spec']['seed']}: "
-                                     + (f"differs from the main runs in {bad}" if bad else "seed already in the main runs"))
+                same_protocol(f"--pool: {key} {code}", rs[0]["spec"], r)
+                if r["spec"]["seed"] in seen:
+                    raise SystemExit(f"--pool: {key} {code} seed {r['spec']['seed']}: seed already in the main runs")
                 seen.add(r["spec"]["seed"])
             merged[code] = rs + more
-        out[key] = dict(levels=level_rows(merged.get("ours", []), merged.get("lammps", []), nlev), seeds={k: sorted(r["spec"]["seed"] for r in v) for k, v in merged.items()})
+        out[key] = dict(levels=level_rows(merged.get("ours", []), merged.get("lammps", []), nlev),
+                        seeds={k: sorted(r["spec"]["seed"] for r in v) for k, v in merged.items()})
     return out
 
 
 def variants(raw: dict, pool: list, dirs: list) -> list:
     """LAMMPS-only variant runs (e.g. ``run --lammps-pair granular``) against the default LAMMPS runs of the same
-    scene, reading and seeds (from the main work folder and the ``pool`` folders), level by level."""
+    scene, reading and seeds (from the main work folder and the ``pool`` folders), level by level; a variant
+    seed without a default run, or of another protocol, is refused."""
     default: dict = {}
     for src in [raw] + [collect(Path(d)) for d in pool]:
         for key, codes in src.items():
@@ -117,7 +124,13 @@ def variants(raw: dict, pool: list, dirs: list) -> list:
     for d in dirs:
         for key, codes in sorted(collect(Path(d)).items()):
             var = codes.get("lammps", [])
-            ref = [default[key][r["spec"]["seed"]] for r in var]        # a seed the default lacks: KeyError
+            missing = sorted(r["spec"]["seed"] for r in var if r["spec"]["seed"] not in default.get(key, {}))
+            if missing:
+                raise SystemExit(f"--variants {d}: {key} seeds {missing} have no default LAMMPS run in the main "
+                                 "or --pool folders")
+            ref = [default[key][r["spec"]["seed"]] for r in var]
+            for a, b in zip(ref, var):
+                same_protocol(f"--variants {d}: {key}", a["spec"], b)
             name = var[0]["spec"].get("lammps_pair") or "variant"
             for i in range(min(len(r["levels"]) for r in var + ref)):
                 a, b = (stats([r["levels"][i]["m_a_kg"] for r in rs]) for rs in (ref, var))

@@ -137,3 +137,11 @@ def test_pooled_first_levels_join_the_seeds_and_refuse_another_protocol(tmp_path
     write(again, "ours", 2, 1)
     with pytest.raises(SystemExit, match="seed already"):
         R.pooled(R.collect(main), [again])
+    # a LAMMPS variant is set against the default runs of its own seeds, and a seed without one is refused
+    var = tmp_path / "var"
+    write(var, "lammps", 5, 1)
+    v = R.variants(R.collect(main), [short], [var])
+    assert len(v) == 1 and v[0]["default"][0] == pytest.approx(vals["lammps"][4], rel=1e-12)   # seed 5 of short
+    write(var, "lammps", 12, 1)
+    with pytest.raises(SystemExit, match=r"seeds \[12\] have no default"):
+        R.variants(R.collect(main), [short], [var])
