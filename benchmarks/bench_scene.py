@@ -11,6 +11,7 @@ as a run from an empty kernel cache minus a run from the cache that run filled (
     python benchmarks/bench_scene.py soybean_50mm --ab be1b0bc,HEAD --repeat 3 --cold
                                                                      # two commits (git worktrees), interleaved
     python benchmarks/bench_scene.py --quick                         # the smoke scene: scale README times
+    python benchmarks/bench_scene.py soybean_50mm --kernels          # + per kernel: variants, compile CPU s
 
 `--ab A,B[,C]` checks each commit out into a worktree under /tmp/bench_scene_wt and runs its package (PYTHONPATH
 first), alternating A, B, A, B ...; each commit's figure is its best run (the one the shared machine disturbed
@@ -97,11 +98,34 @@ try:
     O.write_outputs = write_outputs
 except ImportError:
     pass
+kern = {}
+if os.environ.get("BENCH_KERNELS"):     # each compiled variant's first launch (compile + one run) in CPU seconds
+    from taichi.lang import kernel_impl as K
+    launch, mat, seen = K.Kernel.launch_kernel, K.Kernel.materialize, set()
+    def _row(k):
+        return kern.setdefault(k.func.__qualname__, {"variants": 0, "first_cpu_s": 0.0, "ast_s": 0.0})
+    def launch_kernel(self, t_kernel, *a):
+        if id(t_kernel) in seen:
+            return launch(self, t_kernel, *a)
+        seen.add(id(t_kernel))
+        c0 = time.process_time()
+        try:
+            return launch(self, t_kernel, *a)
+        finally:
+            r = _row(self); r["variants"] += 1; r["first_cpu_s"] += time.process_time() - c0
+    def materialize(self, *a, **k):      # Taichi's AST transform (Python; no cache keeps it)
+        c0 = time.process_time()
+        try:
+            return mat(self, *a, **k)
+        finally:
+            _row(self)["ast_s"] += time.process_time() - c0
+    K.Kernel.launch_kernel, K.Kernel.materialize = launch_kernel, materialize
 from taichi_silo.cli import main
 rc = main(sys.argv[1:])
 _tick()
 acc["total"] = time.perf_counter() - T0
-json.dump({"rc": rc, "phases": acc, "steps": steps, "grain_steps": gsteps}, open(os.environ["BENCH_OUT"], "w"))
+json.dump({"rc": rc, "phases": acc, "steps": steps, "grain_steps": gsteps, "kernels": kern,
+           "cpu_s": time.process_time()}, open(os.environ["BENCH_OUT"], "w"))
 '''
 
 
@@ -117,13 +141,15 @@ def worktree(commit: str) -> Path:
     return where
 
 
-def one_run(src: Path, scene: str, sets: list, cache: Path, threads: int | None) -> dict:
+def one_run(src: Path, scene: str, sets: list, cache: Path, threads: int | None, kernels: bool = False) -> dict:
     """Run the scene once in a fresh process from package ``src`` with kernel cache ``cache``."""
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, CI="1", PYTHONPATH=str(src), TI_OFFLINE_CACHE_FILE_PATH=str(cache),
                    BENCH_OUT=f"{tmp}/t.json")
         if threads:
             env["TAICHI_SILO_THREADS"] = str(threads)
+        if kernels:
+            env["BENCH_KERNELS"] = "1"
         cmd = [sys.executable, "-c", CHILD, "scene", scene, "--out", f"{tmp}/out", "--quiet"]
         for s in sets:
             cmd += ["--set", s]
@@ -160,6 +186,25 @@ def table(label: str, r: dict) -> str:
     return "\n".join(lines)
 
 
+def kernel_table(cold: dict, warm: dict) -> str:
+    """Per kernel: compiled variants, first-launch CPU seconds cold and warm (their difference is the kernel's
+    compilation, robust to other load on the machine, unlike wall time) and the AST transform, which every run
+    pays (Taichi caches the compiled code, not that)."""
+    ck, wk = cold.get("kernels") or {}, warm.get("kernels") or {}
+    rows = sorted(ck, key=lambda n: -(ck[n]["first_cpu_s"] - wk.get(n, {}).get("first_cpu_s", 0.0)))
+    lines = [f"  {'kernel':<34}{'variants':>9}{'cold CPU s':>11}{'warm CPU s':>11}{'compile s':>10}{'AST s':>7}"]
+    tot = [0, 0.0, 0.0, 0.0]
+    for n in rows:
+        c, w = ck[n], wk.get(n, {"first_cpu_s": 0.0, "ast_s": 0.0})
+        d = c["first_cpu_s"] - w["first_cpu_s"]
+        tot = [tot[0] + c["variants"], tot[1] + c["first_cpu_s"], tot[2] + w["first_cpu_s"], tot[3] + w["ast_s"]]
+        lines.append(f"  {n:<34}{c['variants']:>9}{c['first_cpu_s']:>11.2f}{w['first_cpu_s']:>11.2f}{d:>10.2f}"
+                     f"{w['ast_s']:>7.2f}")
+    lines.append(f"  {'all':<34}{tot[0]:>9}{tot[1]:>11.2f}{tot[2]:>11.2f}{tot[1] - tot[2]:>10.2f}{tot[3]:>7.2f}")
+    lines.append(f"  process CPU: cold {cold['cpu_s']:.1f} s, warm {warm['cpu_s']:.1f} s")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scene", nargs="?", default="soybean_50mm")
@@ -170,8 +215,11 @@ def main(argv=None):
     ap.add_argument("--cold", action="store_true", help="also one run from an empty kernel cache per commit")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="the smoke scene, one cold and one warm run")
+    ap.add_argument("--kernels", action="store_true", help="with a cold run: per kernel, its compiled variants "
+                    "and compile CPU seconds (first launch cold minus warm) and its AST transform")
     ap.add_argument("--json", default="", help="write every run here")
     a = ap.parse_args(argv)
+    a.cold = a.cold or a.kernels
     if a.quick:
         a.scene, a.cold = "smoke", True
     srcs = {c: worktree(c) for c in a.ab.split(",")} if a.ab else {"HEAD(working tree)": ROOT}
@@ -179,7 +227,7 @@ def main(argv=None):
     runs = {c: {"cold": None, "warm": []} for c in srcs}
     if a.cold:
         for c, src in srcs.items():
-            r = one_run(src, a.scene, a.sets, caches[c], a.threads)
+            r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels)
             runs[c]["cold"] = r
             print(table(f"{c} cold", r), flush=True)
     else:                                  # fill each commit's cache first (not timed)
@@ -187,7 +235,7 @@ def main(argv=None):
             one_run(src, a.scene, a.sets, caches[c], a.threads)
     for k in range(a.repeat):
         for c, src in srcs.items():
-            r = one_run(src, a.scene, a.sets, caches[c], a.threads)
+            r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels)
             runs[c]["warm"].append(r)
             print(table(f"{c} warm {k + 1}", r), flush=True)
     print(f"\n{a.scene} on {platform.node()} ({os.cpu_count()} cores, {cpu_model()}):")
@@ -202,6 +250,8 @@ def main(argv=None):
             line += f"; cold {cold:.1f} s, compile = cold - warm = {cold - best[c]:.1f} s " \
                     f"({(cold - best[c]) / best[c] * 100:.0f} % of warm)"
         print(line)
+        if a.kernels:
+            print(kernel_table(runs[c]["cold"], min(runs[c]["warm"], key=lambda r: r["phases"]["total"])))
     first = next(iter(best))
     for c in list(best)[1:]:
         print(f"  {first} / {c}, warm best: {best[first] / best[c]:.2f}x")
