@@ -188,8 +188,8 @@ def table(label: str, r: dict) -> str:
 
 def kernel_table(cold: dict, warm: dict) -> str:
     """Per kernel: compiled variants, first-launch CPU seconds cold and warm (their difference is the kernel's
-    compilation, robust to other load on the machine, unlike wall time) and the AST transform, which every run
-    pays (Taichi caches the compiled code, not that)."""
+    compilation, which other load on the machine moves less than it moves wall time, though by up to a third) and
+    the AST transform, which every run pays (Taichi caches the compiled code, not that)."""
     ck, wk = cold.get("kernels") or {}, warm.get("kernels") or {}
     rows = sorted(ck, key=lambda n: -(ck[n]["first_cpu_s"] - wk.get(n, {}).get("first_cpu_s", 0.0)))
     lines = [f"  {'kernel':<34}{'variants':>9}{'cold CPU s':>11}{'warm CPU s':>11}{'compile s':>10}{'AST s':>7}"]
