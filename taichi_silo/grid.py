@@ -16,6 +16,7 @@ Contract
 
 import numpy as np
 import taichi as ti
+from taichi.lang.util import to_numpy_type
 
 SCAN_BLOCK = 1024   # entries a thread sums in BlockScan
 
@@ -26,6 +27,12 @@ def even(k: int) -> int:
     8-byte field lost its last element or overwrote the low word of the other's first (a grid dimension, a grain's
     mass); with even lengths none did (docs/gpu.md)."""
     return int(k) + (int(k) & 1)
+
+
+def np_type(field):
+    """The numpy type of a field's elements, without a ``to_numpy`` (Taichi compiles a copy kernel for each field
+    it copies)."""
+    return to_numpy_type(field.dtype)
 
 
 @ti.func
@@ -103,9 +110,9 @@ class Grid:
             self.sorted_id = ti.field(ti.i32, even(capacity))
         self.geom = ti.field(float, 6)     # origin xyz, 1 / cell edge xyz
         self.shape = ti.field(ti.i32, 4)   # x, y, z, unused (an even length: ``even``)
-        self.geom.from_numpy(np.array(
-            list(origin) + [1.0 / c for c in cell], dtype=self.geom.to_numpy().dtype))
-        self._geom = self.geom.to_numpy()      # the host's copy (layers_below runs every settling test)
+        # the host's copy, the field's values exactly (layers_below runs every settling test)
+        self._geom = np.array(list(origin) + [1.0 / c for c in cell], dtype=np_type(self.geom))
+        self.geom.from_numpy(self._geom)
         self.shape.from_numpy(np.array(self.dims + (0,), dtype="int32"))
 
     @ti.func

@@ -14,19 +14,13 @@ Contract
 """
 import numpy as np
 import taichi as ti
-from taichi.lang.util import to_numpy_type
 
-from ..grid import even
+from ..grid import even, np_type
 from ..model import PAIRS, Model
 from ..neighbours import S_BUILDS, S_LAST, S_MAX, S_OVERFLOW
 from .layout import (D_COUNT, D_EK, D_EP, D_NONFINITE, D_NONFINITE_I, D_OUTSIDE, D_OUTSIDE_I, D_OVERLAP,
                      D_OVERLAP_I, D_VMAX, D_ZTOP, H_BASE, H_WALL, P_CAP, P_COUNT, P_DRAG, P_ESTAR, P_ETAT, P_GSTAR,
                      P_GX, P_GY, P_GZ, P_KNA, P_KNB, P_KT, P_MU, P_MUR, P_R, P_TOP, P_ZB, P_ZETA)
-
-
-def _np_type(field):
-    """The numpy type of a field's elements, without a ``to_numpy`` (a copy kernel compiled for each field)."""
-    return to_numpy_type(field.dtype)
 
 
 class State:
@@ -98,7 +92,7 @@ class State:
             par[P_MUR + k] = m.pairs[name].rolling_friction
             par[P_ESTAR + k] = m.e_star[name]
             par[P_GSTAR + k] = m.g_star[name]
-        self.par.from_numpy(np.resize(par, self.par.shape[0]).astype(_np_type(self.par)))
+        self.par.from_numpy(np.resize(par, self.par.shape[0]).astype(np_type(self.par)))
         self.pos64.from_numpy(np.array([par[P_R], par[P_ZB], par[P_TOP]], dtype=np.float64))
         self.ident.from_numpy(np.arange(self.capacity, dtype=np.int32))
         self._sorted_n = 0
@@ -107,10 +101,10 @@ class State:
         pad = self.capacity - len(m.radius)     # padding grains (never active): unit radius and mass
         radius = np.concatenate([m.radius, np.ones(pad)])
         mass = np.concatenate([m.mass, np.ones(pad)])
-        self.radius.from_numpy(radius.astype(_np_type(self.radius)))
-        self.mass.from_numpy(mass.astype(_np_type(self.mass)))
+        self.radius.from_numpy(radius.astype(np_type(self.radius)))
+        self.mass.from_numpy(mass.astype(np_type(self.mass)))
         if self.rotation:
-            self.inv_inertia.from_numpy((1.0 / (0.4 * mass * radius ** 2)).astype(_np_type(self.inv_inertia)))
+            self.inv_inertia.from_numpy((1.0 / (0.4 * mass * radius ** 2)).astype(np_type(self.inv_inertia)))
 
     def set_base_z(self, z: float):
         self.pos64[1] = z       # the base plate's height (the kernels read it here; P_ZB keeps the model's)
