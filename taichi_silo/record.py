@@ -267,6 +267,9 @@ class Recorder:
             self._stress(run, level)
         finally:
             rec.disable_timeline(FILL_TIMELINE)  # frames and scalars stay off the fill timeline
+            # the level is on disk before the checkpoint (the next observer) writes it: a run killed later keeps
+            # in its recording every level levels.csv holds (one flush a level, a few ms)
+            rec.flush(timeout_sec=10.0)
 
     def _stress(self, run, level):
         """The level's stress profile (stress.py): sigma_zz, p_h, p_w and Janssen's p_h against depth as 2-D line

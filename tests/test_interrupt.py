@@ -236,6 +236,6 @@ def test_a_killed_run_keeps_every_finished_level_in_the_plain_files(tmp_path):
     assert summary["status"] not in FINAL                  # a study treats the folder as unfinished
     from taichi_silo.inspect_rrd import read_recording
     rec = read_recording(out / "intr.rrd")
-    assert len(rec.levels) >= len(rows) - 1 >= 1      # the recording's writer may not have flushed the last
+    assert len(rec.levels) >= len(rows) >= 2           # the recorder flushes each level before the checkpoint
     for r, lv in zip(rows, rec.levels):
         assert float(r["m_a_kg"]) == pytest.approx(lv["m_a_kg"], rel=1e-12)
