@@ -12,6 +12,7 @@ as a run from an empty kernel cache minus a run from the cache that run filled (
                                                                      # two commits (git worktrees), interleaved
     python benchmarks/bench_scene.py --quick                         # the smoke scene: scale README times
     python benchmarks/bench_scene.py soybean_50mm --kernels          # + per kernel: variants, compile CPU s
+    python benchmarks/bench_scene.py soybean_50mm --launches         # + per step loop: fixed cost a launch
 
 `--ab A,B[,C]` checks each commit out into a worktree under /tmp/bench_scene_wt and runs its package (PYTHONPATH
 first), alternating A, B, A, B ...; each commit's figure is its best run (the one the shared machine disturbed
@@ -120,12 +121,30 @@ if os.environ.get("BENCH_KERNELS"):     # each compiled variant's first launch (
         finally:
             _row(self)["ast_s"] += time.process_time() - c0
     K.Kernel.launch_kernel, K.Kernel.materialize = launch_kernel, materialize
+loops = {}
+if os.environ.get("BENCH_LAUNCHES"):   # every launch of the two step loops: (wall s, active grains, steps run)
+    from taichi_silo.engine import Engine
+    def _loop(eng, name, shift):    # on the instance: Taichi binds a data-oriented kernel itself
+        f = getattr(eng, name)
+        def g(n, *a):
+            t0 = time.perf_counter()
+            r = f(n, *a)
+            loops.setdefault(name, []).append((time.perf_counter() - t0, n, r >> shift))
+            return r
+        setattr(eng, name, g)
+    init = Engine.__init__
+    def init_(self, *a, **k):
+        init(self, *a, **k)
+        _loop(self, "_steps_team", 2)
+        _loop(self, "_steps_serial", 1)
+    Engine.__init__ = init_
 from taichi_silo.cli import main
 rc = main(sys.argv[1:])
 _tick()
 acc["total"] = time.perf_counter() - T0
-json.dump({"rc": rc, "phases": acc, "steps": steps, "grain_steps": gsteps, "kernels": kern,
+json.dump({"rc": rc, "phases": acc, "steps": steps, "grain_steps": gsteps, "kernels": kern, "loops": loops,
            "cpu_s": time.process_time()}, open(os.environ["BENCH_OUT"], "w"))
+sys.exit(rc or 0)
 '''
 
 
@@ -141,7 +160,8 @@ def worktree(commit: str) -> Path:
     return where
 
 
-def one_run(src: Path, scene: str, sets: list, cache: Path, threads: int | None, kernels: bool = False) -> dict:
+def one_run(src: Path, scene: str, sets: list, cache: Path, threads: int | None, kernels: bool = False,
+            launches: bool = False) -> dict:
     """Run the scene once in a fresh process from package ``src`` with kernel cache ``cache``."""
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, CI="1", PYTHONPATH=str(src), TI_OFFLINE_CACHE_FILE_PATH=str(cache),
@@ -150,6 +170,8 @@ def one_run(src: Path, scene: str, sets: list, cache: Path, threads: int | None,
             env["TAICHI_SILO_THREADS"] = str(threads)
         if kernels:
             env["BENCH_KERNELS"] = "1"
+        if launches:
+            env["BENCH_LAUNCHES"] = "1"
         cmd = [sys.executable, "-c", CHILD, "scene", scene, "--out", f"{tmp}/out", "--quiet"]
         for s in sets:
             cmd += ["--set", s]
@@ -205,6 +227,26 @@ def kernel_table(cold: dict, warm: dict) -> str:
     return "\n".join(lines)
 
 
+def launch_table(r: dict) -> str:
+    """Per step loop: launches, steps, wall, and a least-squares split of each launch's wall time into a fixed
+    part and a part per grain-step (wall = a + b x grains x steps; the first 5 launches, which load or compile
+    the kernel, left out).  The fixed part is what a launch costs beyond its steps: waking the thread pool, the
+    barriers' first wait, the return's synchronisation; it is noisy on a shared machine (read its spread over
+    runs, and the bound it sets: a x launches)."""
+    import numpy as np
+    lines = [f"  {'step loop':<15}{'launches':>9}{'steps':>10}{'wall s':>8}{'median steps':>13}"
+             f"{'fixed ms':>9}{'ns/grain-step':>14}{'fixed x launches s':>19}"]
+    for name, rows in sorted((r.get("loops") or {}).items()):
+        a = np.array(rows, dtype=float)
+        b = a[5:][a[5:, 2] > 0]
+        if len(b) < 3:
+            continue
+        (c0, c1), *_ = np.linalg.lstsq(np.column_stack([np.ones(len(b)), b[:, 1] * b[:, 2]]), b[:, 0], rcond=None)
+        lines.append(f"  {name:<15}{len(a):>9}{int(a[:, 2].sum()):>10,}{a[:, 0].sum():>8.2f}"
+                     f"{np.median(a[:, 2]):>13.0f}{c0 * 1e3:>9.2f}{c1 * 1e9:>14.1f}{c0 * len(a):>19.2f}")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scene", nargs="?", default="soybean_50mm")
@@ -217,6 +259,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="the smoke scene, one cold and one warm run")
     ap.add_argument("--kernels", action="store_true", help="with a cold run: per kernel, its compiled variants "
                     "and compile CPU seconds (first launch cold minus warm) and its AST transform")
+    ap.add_argument("--launches", action="store_true", help="per step loop: launches, steps, and each launch's "
+                    "wall split into a fixed part and a part per grain-step (warm runs)")
     ap.add_argument("--json", default="", help="write every run here")
     a = ap.parse_args(argv)
     a.cold = a.cold or a.kernels
@@ -235,9 +279,11 @@ def main(argv=None):
             one_run(src, a.scene, a.sets, caches[c], a.threads)
     for k in range(a.repeat):
         for c, src in srcs.items():
-            r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels)
+            r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels, a.launches)
             runs[c]["warm"].append(r)
             print(table(f"{c} warm {k + 1}", r), flush=True)
+            if a.launches:
+                print(launch_table(r), flush=True)
     print(f"\n{a.scene} on {platform.node()} ({os.cpu_count()} cores, {cpu_model()}):")
     best = {}
     for c in srcs:
