@@ -39,8 +39,8 @@ MEASURED = {
             "collision restitution error 6-9 %",
     "balanced": "the scene as written (default); soybean_50mm: M_sat +1.6 +- 4.7 % against half its dt, collision "
                 "error 2.2 %",
-    "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: 6.9x the steps of balanced on soybean_50mm, "
-                "M_sat seed spread 2.4 % (balanced 8 %), M_sat -2.3 +- 1.5 % against half its dt (8 seeds, not "
+    "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: 6.6x the steps of balanced on soybean_50mm, "
+                "M_sat seed spread 3.6 % (balanced 8 %), M_sat -2.7 +- 1.6 % against half its dt (12 seeds, not "
                 "resolved), collision error 0.1-0.4 %",
 }
 
