@@ -138,6 +138,8 @@ def run(scene: Scene | str, seed: int = 0, out: str | Path | None = None, record
             rrd = out / f"{scene.name}.rrd" if (record and out is not None and scene.output.record) else None
             every = record_every or scene.output.record_every or default_record_every(scene)
             obs.append(Recorder(rrd, scene, model, every, connect=connect, provenance=prov))
+        # after the recorder, which flushes each level before it returns: the recording holds every level the
+        # plain files name (tests/test_interrupt.py kills a run and checks it)
         if out is not None:             # every finished level in the plain files, whatever ends the run
             from .output import Checkpoint
             obs.append(Checkpoint(out, scene, prov, ts))
