@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fill import batch_positions
+from .fill import JITTER, batch_positions
 from .guards import UnstableRun, check_state
 from .model import G, Model
 
@@ -87,6 +87,7 @@ class FillRun:
         self.energy_ref = None
         self.base_z = model.base_z
         self.stop = stop or StopRequest()
+        self.fall_skipped_steps = 0   # steps of free fall applied in closed form (fill.free_fall)
         self.chains = None       # the last level's grain-grain contacts (stress.py), read by the recorder
 
     # -- helpers
@@ -129,16 +130,39 @@ class FillRun:
         pos = batch_positions(self.rng, self.scene.silo.diameter, d_max, count, z_low)
         vel = np.zeros_like(pos)
         vel[:, 2] = -f.pour_speed
+        # time to fall the pour gap plus the batch's own height, from rest or from pour_speed
+        drop = float(pos[:, 2].max() - z_low) + f.pour_height + d_max
+        v0 = f.pour_speed
+        g = max(self.model.gravity, 1e-9)
+        fall = (-v0 + math.sqrt(v0 * v0 + 2 * g * drop)) / g
+        skipped = self._free_fall_steps(f.pour_height - (0.5 + JITTER) * d_max)
+        if skipped:
+            # the integrator's free fall over ``skipped`` steps (docs/physics.md: v first, then x with the new v)
+            gz, dt = self.model.gravity, self.dt
+            pos[:, 2] -= skipped * f.pour_speed * dt + gz * dt * dt * skipped * (skipped + 1) / 2
+            vel[:, 2] -= skipped * gz * dt
+            self.fall_skipped_steps += skipped
         self.engine.insert(self.n, pos, vel)
         self.n += count
         self.engine.set_active_height(float(pos[:, 2].max()) + d_max)
         d = self.engine.diagnostics(self.n)
         self.energy_ref = d["e_kin"] + d["e_pot"]
-        # time to fall the pour gap plus the batch's own height, from rest or from pour_speed
-        drop = float(pos[:, 2].max() - z_low) + f.pour_height + d_max
-        v0 = f.pour_speed
-        g = max(self.model.gravity, 1e-9)
-        return (-v0 + math.sqrt(v0 * v0 + 2 * g * drop)) / g
+        return fall - skipped * self.dt      # what is left of the fall: the settling test waits for it
+
+    def _free_fall_steps(self, gap: float) -> int:
+        """Steps a new batch may fall in closed form (``fill.free_fall = "closed_form"``): the most steps whose
+        discrete fall, n u0 dt + g dt^2 n (n + 1) / 2, stays within ``gap`` (the clearance between the batch's
+        lowest point and the column's top, less half a grain diameter).  0 where the fall is not free of every
+        force but gravity (air drag, tilted gravity) or the scene steps it."""
+        f, g, dt = self.scene.fill, self.model.gravity, self.dt
+        if (f.free_fall != "closed_form" or gap <= 0 or self.scene.effects.air_drag > 0
+                or tuple(self.model.gravity_dir) != (0.0, 0.0, -1.0) or (g <= 0 and f.pour_speed <= 0)):
+            return 0
+        a, b = 0.5 * g * dt * dt, f.pour_speed * dt + 0.5 * g * dt * dt     # fall(n) = a n^2 + b n
+        n = int((-b + math.sqrt(b * b + 4 * a * gap)) / (2 * a)) if a > 0 else int(gap / b)
+        while n > 0 and a * n * n + b * n > gap:
+            n -= 1
+        return max(n, 0)
 
     def _settle(self, fall_time: float, min_time: float | None = None):
         f = self.scene.fill

@@ -191,6 +191,11 @@ class Fill:
                             "settling, the base is lowered by base_drop at base_drop_speed (as a balance's "
                             "platform sinks), the column settles again, then the base is read (PHYSICS.md "
                             "section 7)", choices=("as_poured", "mobilised"))
+    free_fall: str = key("stepped", doc="stepped: a poured batch falls step by step; closed_form: its fall to "
+                         "half a grain diameter above the column is applied with the integrator's own free-fall "
+                         "formula and those steps are not run (the batch touches nothing while it falls; the "
+                         "column below is not stepped meanwhile; vertical gravity and air_drag = 0 only, else "
+                         "stepped)", choices=("stepped", "closed_form"))
     base_drop: float = key(0.0, unit="m", doc="how far the base is lowered per level when mobilised (0 = 5 % of "
                            "the mean grain diameter)", check=_in(0, 10, "m", "must be >= 0"))
     base_drop_speed: float = key(0.005, unit="m/s", doc="speed at which the base is lowered when mobilised",

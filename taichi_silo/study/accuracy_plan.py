@@ -22,7 +22,7 @@ from ..scene import SceneError, load_scene
 from .runner import RunSpec
 
 
-AXES = ("dt", "stiffness", "law", "precision", "settle", "window", "skin", "grains", "quality")
+AXES = ("dt", "stiffness", "law", "precision", "settle", "window", "skin", "grains", "fall", "quality")
 DEFAULT_VALUES = {
     "dt": (0.05, 0.1, 0.2, 0.4, 0.8),
     "stiffness": (0.3, 0.1),
@@ -32,13 +32,15 @@ DEFAULT_VALUES = {
     "window": (2.0, 0.25),
     "skin": (0.0, 0.1, 0.3),
     "grains": (1.25, 1.5),
+    "fall": ("stepped", "closed_form"),
     "quality": ("fast", "balanced", "accurate"),
 }
 QUICK_VALUES = {
     "dt": (0.1, 0.8), "stiffness": (0.3,), "law": ("hertz",), "precision": ("f32",), "settle": (10.0,),
-    "window": (0.25,), "skin": (0.3,), "grains": (1.5,), "quality": ("fast",),
+    "window": (0.25,), "skin": (0.3,), "grains": (1.5,), "fall": ("closed_form",),
+    "quality": ("fast",),
 }
-STR_AXES = ("law", "precision", "quality")
+STR_AXES = ("law", "precision", "fall", "quality")
 
 
 @dataclass
@@ -169,6 +171,10 @@ def _setting(path, base_ov, base, f0, axis, v, precision) -> Setting | None:
                 return None
             ov = _follow_dt(path, base_ov, _coarser(base, v), f0)
             note = f"{load_scene(path, {**base_ov, **ov}).grain_count} grains"
+        elif axis == "fall":
+            if v == base.fill.free_fall:
+                return None
+            ov = {"fill.free_fall": v}
         elif axis == "quality":
             if v == "balanced":
                 return None
