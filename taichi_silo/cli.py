@@ -262,6 +262,9 @@ def print_summary(doc: dict, out: Path, rrd: Path | None):
     print(f"\n{doc['scene']}: {doc['status']}, {doc['levels_measured']}/{doc['levels_planned']} levels, "
           f"{doc['grains']} grains, {doc['steps']} steps, {doc['sim_time_s']:.2f} s simulated in "
           f"{doc['wall_time_s']:.1f} s")
+    skipped = doc.get("protocol", {}).get("fall_steps_in_closed_form", 0)
+    if skipped:
+        print(f"  the batches' free fall: {skipped} steps in closed form, not run (fill.free_fall)")
     from .output import fit_lines, stress_lines
     for line in fit_lines(fit) + stress_lines(doc.get("stress") or {}):
         print(line)

@@ -187,7 +187,8 @@ def summary(scene, result, prov: dict, timestep: dict) -> dict:
             "fit": fit_summary(result.levels, scene), "fit_uncertainty": ONE_SEED_NOTE,
             "protocol": {"reading": f.base_reading, "base_drop_m": (f.base_drop or 0.05 * scene.d_mean)
                          if f.base_reading == "mobilised" else 0.0, "batch_count": f.batch_count, "pour_height_m": f.pour_height,
-                         "pour_speed_m_s": f.pour_speed, "settle_ratio": f.settle_ratio,
+                         "pour_speed_m_s": f.pour_speed, "free_fall": f.free_fall,
+                         "fall_steps_in_closed_form": result.fall_skipped_steps, "settle_ratio": f.settle_ratio,
                          "settle_min_time_s": f.settle_min_time, "settle_max_time_s": f.settle_max_time,
                          "average_window_s": f.average_window, "dt_s": timestep["dt"]},
             "diagnostics": diagnostics_summary(result),

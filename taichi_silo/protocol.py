@@ -32,6 +32,7 @@ class RunResult:
     reason: str = ""
     sim_time: float = 0.0
     steps: int = 0
+    fall_skipped_steps: int = 0       # steps of free fall applied in closed form, not run (fill.free_fall)
     wall_time: float = 0.0
     grains: int = 0
     diagnostics: dict = field(default_factory=dict)    # of the column at the last level (diagnostics.py)
@@ -267,6 +268,7 @@ class FillRun:
         finally:
             self.stop.armed = False
             res.sim_time, res.steps = self.sim_time, self.step_count
+            res.fall_skipped_steps = self.fall_skipped_steps
             res.wall_time = time.perf_counter() - t_wall
             for ob in self.observers:
                 ob.on_end(self, res)

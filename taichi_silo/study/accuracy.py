@@ -18,6 +18,8 @@ Contract
   window   factor on fill.average_window                          fill.average_window
   skin     [contact] neighbour_skin (only if the scene has it)    contact.neighbour_skin
   grains   factor on the grain diameter, same fill mass           grains.diameter, count, batch_count, time.dt (*)
+  fall     stepped or closed_form: a batch's free fall            fill.free_fall
+  drop     factor on the mobilised reading's base drop speed      fill.base_drop_speed (mobilised scenes)
   quality  a preset of taichi_silo/quality.py                     its overrides
   ======== ====================================================== =========================================
 

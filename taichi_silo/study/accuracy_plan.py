@@ -22,7 +22,7 @@ from ..scene import SceneError, load_scene
 from .runner import RunSpec
 
 
-AXES = ("dt", "stiffness", "law", "precision", "settle", "window", "skin", "grains", "fall", "quality")
+AXES = ("dt", "stiffness", "law", "precision", "settle", "window", "skin", "grains", "fall", "drop", "quality")
 DEFAULT_VALUES = {
     "dt": (0.05, 0.1, 0.2, 0.4, 0.8),
     "stiffness": (0.3, 0.1),
@@ -33,12 +33,13 @@ DEFAULT_VALUES = {
     "skin": (0.0, 0.1, 0.3),
     "grains": (1.25, 1.5),
     "fall": ("stepped", "closed_form"),
+    "drop": (2.0, 0.5),
     "quality": ("fast", "balanced", "accurate"),
 }
 QUICK_VALUES = {
     "dt": (0.1, 0.8), "stiffness": (0.3,), "law": ("hertz",), "precision": ("f32",), "settle": (10.0,),
     "window": (0.25,), "skin": (0.3,), "grains": (1.5,), "fall": ("closed_form",),
-    "quality": ("fast",),
+    "drop": (2.0,), "quality": ("fast",),
 }
 STR_AXES = ("law", "precision", "fall", "quality")
 
@@ -175,6 +176,12 @@ def _setting(path, base_ov, base, f0, axis, v, precision) -> Setting | None:
             if v == base.fill.free_fall:
                 return None
             ov = {"fill.free_fall": v}
+        elif axis == "drop":
+            if v == 1.0:
+                return None
+            if base.fill.base_reading != "mobilised":
+                raise SceneError(f"the base is lowered only when fill.base_reading = \"mobilised\"")
+            ov = {"fill.base_drop_speed": float(f"{base.fill.base_drop_speed * v:.6g}")}
         elif axis == "quality":
             if v == "balanced":
                 return None
