@@ -196,3 +196,17 @@ def test_m_sat_error_carries_its_combined_standard_error(tmp_path):
     assert "m_sat_z" not in ref
     table = table_markdown(rows)
     assert f"{100 * (mb - mr) / mr:+.1f}% +- {100 * se / mr:.1f}% ({(mb - mr) / se:+.1f})" in table
+
+
+def test_fall_and_drop_axes_change_one_key_and_only_where_it_applies(capsys):
+    from taichi_silo.study.accuracy_plan import build_settings
+    soy = build_settings(SCENES / "soybean_50mm.toml", {}, ["fall", "drop"],
+                         {"fall": ("stepped", "closed_form"), "drop": (2.0,)}, reference="quality=balanced")
+    got = {(st.axis, st.value): st.overrides for st in soy}
+    base = load_scene(SCENES / "soybean_50mm.toml")
+    assert base.fill.free_fall == "closed_form"            # the scene's own value is not a setting of its own
+    assert got == {("baseline", "scene"): {}, ("fall", "stepped"): {"fill.free_fall": "stepped"},
+                   ("drop", "2.0"): {"fill.base_drop_speed": 2 * base.fill.base_drop_speed}}
+    smoke = build_settings(SCENES / "smoke.toml", {}, ["drop"], {"drop": (2.0,)}, reference="quality=balanced")
+    assert [st.axis for st in smoke] == ["baseline"]       # as poured: the base is never lowered
+    assert "mobilised" in capsys.readouterr().err
