@@ -165,7 +165,8 @@ def plot(rows, path: Path, title: str, command: str = ""):
     fig, axs = plt.subplots(1, 3, figsize=(15, 5.6))
     names = ("reference", "baseline") + AXES
     colours = {a: plt.cm.tab20(2 * i % 20 + (i >= 10)) for i, a in enumerate(names)}
-    markers = dict(zip(names, "*sovD^<>pPhX"))
+    markers = dict(zip(names, "*sovD^<>pPhXd8"))
+    assert len(markers) == len(names), "a marker for every axis"
     ref = rows[0]
     panels = ((axs[0], "m_a_rms_err_rel", "m_a_spread_rel", "M_a per fill level: rms error (%)"),
               (axs[1], "m_sat_err_rel", "m_sat_spread_rel", "fitted M_sat: |error| (%)"),
