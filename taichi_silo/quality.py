@@ -34,14 +34,14 @@ PRESETS = {
 # What --help says of each preset, measured by `python -m taichi_silo study accuracy` (docs/accuracy.md): time
 # relative to balanced, M_a per fill level against accurate (rms; seed spread), the collision check's error.
 MEASURED = {
-    "fast": "dt 0.75 x the stability limit, settle_ratio x10, averaging window x0.5; full scenes, 4 seeds: 0.14-0.21x "
-            "the steps of balanced, M_sat +3.4 to +4.2 % against the finest step (within its seed spread), "
-            "collision restitution error 6-9 %",
-    "balanced": "the scene as written (default); soybean_50mm: M_sat +1.6 +- 4.7 % against half its dt, collision "
-                "error 2.2 %",
-    "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: 6.6x the steps of balanced on soybean_50mm, "
-                "M_sat seed spread 3.6 % (balanced 8 %), M_sat -2.7 +- 1.6 % against half its dt (12 seeds, not "
-                "resolved), collision error 0.1-0.4 %",
+    "fast": "dt 0.75 x the stability limit, settle_ratio x10, averaging window x0.5; soybean_50mm, 8 seeds: 0.29x "
+            "the steps of balanced, M_sat -2.2 +- 2.1 %; the 4 mm scene, 4 seeds: 0.14-0.15x the steps, M_sat +4 % "
+            "(within the seed spread); collision restitution error 6-9 %",
+    "balanced": "the scene as written (default); soybean_50mm: 2.2 % collision error, M_sat seed spread 2.9 % over "
+                "8 seeds",
+    "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: collision error 0.1-0.4 %; on soybean_50mm as "
+                "it was before (settle 1e-6 then) 6.6x the steps of balanced, M_sat -2.7 +- 1.6 % against half "
+                "its dt (12 seeds, not resolved)",
 }
 
 
