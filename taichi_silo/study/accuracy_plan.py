@@ -180,7 +180,7 @@ def _setting(path, base_ov, base, f0, axis, v, precision) -> Setting | None:
             if v == 1.0:
                 return None
             if base.fill.base_reading != "mobilised":
-                raise SceneError(f"the base is lowered only when fill.base_reading = \"mobilised\"")
+                raise SceneError("the base is lowered only when fill.base_reading = \"mobilised\"")
             ov = {"fill.base_drop_speed": float(f"{base.fill.base_drop_speed * v:.6g}")}
         elif axis == "quality":
             if v == "balanced":
