@@ -1,7 +1,8 @@
 """The fill protocol: pour in batches, settle, measure the apparent mass on the base.
 
 Contract: ``FillRun(scene, engine, model).run()`` pours ``fill.batch_count`` grains at a time from
-``fill.pour_height`` above the current surface, lets them settle until E_kin / E_pot < ``fill.settle_ratio``
+``fill.pour_height`` above the current surface (with ``fill.free_fall = "closed_form"`` their fall to half a
+diameter above it is applied in the integrator's closed form, those steps not run), lets them settle until E_kin / E_pot < ``fill.settle_ratio``
 (tested every ``fill.check_every`` steps once ``settle_min_time`` plus the fall time has passed; a batch
 still moving at ``settle_max_time`` is flagged ``settled = False``), then averages the base force over
 ``fill.average_window`` and records one fill level: M_t = sum of grain masses, M_a = base force / g.
