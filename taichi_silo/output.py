@@ -125,8 +125,9 @@ def fit_summary(levels: list, scene) -> dict:
 
 # what a single run's M_sat error is (docs/results.md measured the seed spread against it)
 ONE_SEED_NOTE = ("m_sat_err is the fit error of this one seed's packing only; the seed spread (packing noise) was "
-                 "2-4 times the fit error on the bean scenes read mobilised (docs/results.md): run `scene NAME "
-                 "--seeds K` for M_sat with its standard error over seeds")
+                 "1.2 times the fit error on soybean_50mm as it ships (8 seeds, docs/accuracy.md) and 2-4 times on "
+                 "the bean scenes' earlier protocol (docs/results.md): run `scene NAME --seeds K` for M_sat with "
+                 "its standard error over seeds")
 
 
 # Janssen's K for the estimate of M_sat an unsaturated run reports: Jaky's 1 - sin(30 deg), the middle of the
@@ -151,8 +152,8 @@ def fit_lines(fit: dict) -> list[str]:
         "  Janssen fit  M_a = M_sat (1 - exp(-M_t / M_sat))",
         f"    M_sat      = {fit['m_sat'] * 1e3:.1f} +- {fit['m_sat_err'] * 1e3:.1f} g"
         f"   (fit rms residual {fit['rms_residual'] * 1e3:.2f} g, R^2 {fit['r2']:.4f})",
-        "               (the fit error of one seed; the seed spread is 2-4x larger on the bean scenes, "
-        "docs/results.md: --seeds K for an ensemble)",
+        "               (the fit error of one seed; the seed spread is 1.2-4x larger on the bean scenes, "
+        "docs/accuracy.md: --seeds K for an ensemble)",
         f"    lambda     = {fit['lambda_m'] * 1e3:.1f} mm = {fit['lambda_over_d']:.1f} d   "
         f"(bulk density {fit['bulk_density_kg_m3']:.0f} kg/m^3)",
         f"    mu_w K     = {fit['mu_w_K']:.3f}",
