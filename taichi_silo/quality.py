@@ -39,9 +39,9 @@ MEASURED = {
             "(within the seed spread); collision restitution error 6-9 %",
     "balanced": "the scene as written (default); soybean_50mm: 2.2 % collision error, M_sat seed spread 2.9 % over "
                 "8 seeds",
-    "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: collision error 0.1-0.4 %; on soybean_50mm as "
-                "it was before (settle 1e-6 then) 6.6x the steps of balanced, M_sat -2.7 +- 1.6 % against half "
-                "its dt (12 seeds, not resolved)",
+    "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: collision error 0.1-0.4 %; soybean_50mm, 4 "
+                "seeds: 7.7x the steps of balanced, M_sat +0.3 +- 4.2 %; on its earlier protocol M_sat -2.7 +- "
+                "1.6 % against half its dt (12 seeds, not resolved)",
 }
 
 
