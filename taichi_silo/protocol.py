@@ -139,10 +139,8 @@ class FillRun:
         fall = (-v0 + math.sqrt(v0 * v0 + 2 * g * drop)) / g
         skipped = self._free_fall_steps(f.pour_height - (0.5 + JITTER) * d_max)
         if skipped:
-            # the integrator's free fall over ``skipped`` steps (docs/physics.md: v first, then x with the new v)
-            gz, dt = self.model.gravity, self.dt
-            pos[:, 2] -= skipped * f.pour_speed * dt + gz * dt * dt * skipped * (skipped + 1) / 2
-            vel[:, 2] -= skipped * gz * dt
+            pos[:, 2] -= self._discrete_fall(skipped)
+            vel[:, 2] -= skipped * self.model.gravity * self.dt
             self.fall_skipped_steps += skipped
         self.engine.insert(self.n, pos, vel)
         self.n += count
@@ -151,18 +149,24 @@ class FillRun:
         self.energy_ref = d["e_kin"] + d["e_pot"]
         return fall - skipped * self.dt      # what is left of the fall: the settling test waits for it
 
+    def _discrete_fall(self, n: int) -> float:
+        """How far a grain poured at pour_speed falls in ``n`` free steps of the integrator (docs/physics.md: v
+        first, then x with the new v): n u0 dt + g dt^2 n (n + 1) / 2."""
+        g, dt = self.model.gravity, self.dt
+        return n * self.scene.fill.pour_speed * dt + g * dt * dt * n * (n + 1) / 2
+
     def _free_fall_steps(self, gap: float) -> int:
         """Steps a new batch may fall in closed form (``fill.free_fall = "closed_form"``): the most steps whose
-        discrete fall, n u0 dt + g dt^2 n (n + 1) / 2, stays within ``gap`` (the clearance between the batch's
-        lowest point and the column's top, less half a grain diameter).  0 where the fall is not free of every
-        force but gravity (air drag, tilted gravity) or the scene steps it."""
+        discrete fall stays within ``gap`` (the clearance between the batch's lowest point and the column's top,
+        less half a grain diameter).  0 where the fall is not free of every force but gravity (air drag, tilted
+        gravity) or the scene steps it."""
         f, g, dt = self.scene.fill, self.model.gravity, self.dt
         if (f.free_fall != "closed_form" or gap <= 0 or self.scene.effects.air_drag > 0
                 or tuple(self.model.gravity_dir) != (0.0, 0.0, -1.0) or (g <= 0 and f.pour_speed <= 0)):
             return 0
-        a, b = 0.5 * g * dt * dt, f.pour_speed * dt + 0.5 * g * dt * dt     # fall(n) = a n^2 + b n
+        a, b = 0.5 * g * dt * dt, f.pour_speed * dt + 0.5 * g * dt * dt     # the fall as a n^2 + b n
         n = int((-b + math.sqrt(b * b + 4 * a * gap)) / (2 * a)) if a > 0 else int(gap / b)
-        while n > 0 and a * n * n + b * n > gap:
+        while n > 0 and self._discrete_fall(n) > gap:
             n -= 1
         return max(n, 0)
 
