@@ -52,10 +52,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 LAMMPS_VENV = REPO / ".venv-lammps"
 WORK = Path("/tmp/xcheck/runs")
-# the reduced scenes (grain count; and for the beans the stepped fall, which the LAMMPS loop runs, and the settling
-# criterion of docs/validation.md's runs; everything else as in the scene file)
+# the reduced scenes (grain count; the stepped fall, which the LAMMPS loop runs, and the settling criterion of
+# docs/validation.md's runs; everything else as in the scene file)
 SCENES = {
-    "paper": ("scenes/paper_4mm_50mm.toml", {"grains.count": 4000, "fill.batch_count": 800}),
+    "paper": ("scenes/paper_4mm_50mm.toml", {"grains.count": 4000, "fill.batch_count": 800,
+                                             "fill.free_fall": "stepped", "fill.settle_ratio": 1e-5}),
     "soybean": ("scenes/soybean_50mm.toml", {"grains.count": 1280, "grains.fill_mass": 0.0,
                                              "fill.free_fall": "stepped", "fill.settle_ratio": 1e-5}),
 }
