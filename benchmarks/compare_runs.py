@@ -64,12 +64,14 @@ def report(c: dict) -> str:
     for name, label in (("m_a_last", "M_a, last level"), ("m_sat", "M_sat")):
         q = c[name]
         lines.append(f"{label}: {q['ref'] * 1e3:.1f} +- {q['ref_se'] * 1e3:.1f} g -> {q['new'] * 1e3:.1f} +- "
-                     f"{q['new_se'] * 1e3:.1f} g: {q['diff'] * 100:+.1f} +- {q['diff_se'] * 100:.1f} % (z {q['z']:+.1f});"
-                     f" seed spread {q['ref_spread'] * 100:.1f} % -> {q['new_spread'] * 100:.1f} %")
-    lines.append(f"M_a curves: {c['m_a_rms'] * 100:.1f} % rms apart (reference seed spread {c['m_a_ref_spread'] * 100:.1f} %)")
-    lines.append(f"steps a run: {c['steps_ref']:,.0f} -> {c['steps_new']:,.0f} ({c['steps_new'] / c['steps_ref']:.3f}x); "
-                 f"in closed form (new): {c['steps_closed_form_new'][0]:,} a run" +
-                 ("" if len(set(c["steps_closed_form_new"])) == 1 else " (first seed)"))
+                     f"{q['new_se'] * 1e3:.1f} g: {q['diff'] * 100:+.1f} +- {q['diff_se'] * 100:.1f} % "
+                     f"(z {q['z']:+.1f}); seed spread {q['ref_spread'] * 100:.1f} % -> {q['new_spread'] * 100:.1f} %")
+    lines.append(f"M_a curves: {c['m_a_rms'] * 100:.1f} % rms apart "
+                 f"(reference seed spread {c['m_a_ref_spread'] * 100:.1f} %)")
+    closed = c["steps_closed_form_new"]
+    lines.append(f"steps a run: {c['steps_ref']:,.0f} -> {c['steps_new']:,.0f} "
+                 f"({c['steps_new'] / c['steps_ref']:.3f}x); in closed form (new): {closed[0]:,} a run"
+                 + ("" if len(set(closed)) == 1 else " (first seed)"))
     lines.append(f"unsettled levels: {c['unsettled_levels']['ref']} -> {c['unsettled_levels']['new']}")
     return "\n".join(lines)
 

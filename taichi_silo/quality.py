@@ -35,13 +35,13 @@ PRESETS = {
 # relative to balanced, M_a per fill level against accurate (rms; seed spread), the collision check's error.
 MEASURED = {
     "fast": "dt 0.75 x the stability limit, settle_ratio x10, averaging window x0.5; soybean_50mm, 8 seeds: 0.29x "
-            "the steps of balanced, M_sat -2.2 +- 2.1 %; the 4 mm scene, 4 seeds: 0.14-0.15x the steps, M_sat +4 % "
-            "(within the seed spread); collision restitution error 6-9 %",
+            "the steps of balanced, M_sat -2.2 +- 2.1 %; the 4 mm scene's earlier protocol, 4 seeds: 0.14-0.15x the "
+            "steps, M_sat +4 % (within the seed spread); collision restitution error 6-9 %",
     "balanced": "the scene as written (default); soybean_50mm: 2.2 % collision error, M_sat seed spread 2.9 % over "
                 "8 seeds",
     "accurate": "dt 0.05 x the limit, settle_ratio x0.1, window x2: collision error 0.1-0.4 %; soybean_50mm, 4 "
-                "seeds: 7.7x the steps of balanced, M_sat +0.3 +- 4.2 %; on its earlier protocol M_sat -2.7 +- "
-                "1.6 % against half its dt (12 seeds, not resolved)",
+                "seeds: 7.7x the steps of balanced, M_sat +0.3 +- 4.2 %; halving dt from it moves M_sat -3.5 % "
+                "(z -0.7), less than its standard error",
 }
 
 
