@@ -10,7 +10,6 @@ mean seed spread; the mean steps a run and their ratio; the steps run in closed 
 The accuracy study (``study accuracy``) compares settings of one scene file; this compares two protocols whose
 runs were made apart (docs/accuracy.md says which)."""
 import argparse
-import csv
 import glob
 import json
 import math
@@ -18,14 +17,15 @@ import sys
 
 import numpy as np
 
+from taichi_silo.study.runner import read_levels
+
 
 def load(pattern: str) -> dict:
     runs = {}
     for folder in sorted(glob.glob(pattern)):
         spec = json.load(open(f"{folder}/spec.json"))
         summ = json.load(open(f"{folder}/summary.json"))
-        levels = list(csv.DictReader(open(f"{folder}/levels.csv")))
-        runs[int(spec["seed"])] = dict(m_a=np.array([float(r["m_a_kg"]) for r in levels]),
+        runs[int(spec["seed"])] = dict(m_a=np.array([r["m_a_kg"] for r in read_levels(folder)], float),
                                        m_sat=(summ.get("fit") or {}).get("m_sat", math.nan), steps=summ["steps"],
                                        closed=summ["protocol"].get("fall_steps_in_closed_form", 0),
                                        unsettled=len(summ.get("unsettled_levels") or []))
