@@ -215,6 +215,7 @@ def test_serial_and_parallel_loops_give_the_same_pour(ti_f64):
     n = 300
     a.serial_below, b.serial_below = 0, n + 1          # a: parallel loops, b: serial
     a.serial_build_below = 0                           # a's list rebuilt in parallel loops too
+    a.inline_below = 0                                 # (each rebuild from the host, none inside the launch)
     a.step(n, 1e-5, steps)
     b.step(n, 1e-5, steps)
     assert a.diagnostics(n)["max_overlap_ratio"] > 0.001 and a.neighbour_stats()["neighbour_rebuilds"] > 3

@@ -87,13 +87,21 @@ def test_sorted_and_unsorted_pours_agree_grain_by_grain(ti_f64):
 
 
 def test_sorted_pour_is_the_same_on_parallel_and_serial_loops(ti_f64):
+    """The team loop (a) rebuilds a due list inside its launch while no sort is due and returns to the host for
+    the rebuild that sorts; the one-thread loop (b) does every rebuild on the host: the same sorts at the same
+    steps, the same bits."""
     n = 400
     _, a, steps = sorted_pour(0, steps=900)
     _, b, _ = sorted_pour(0, steps=900)
     a.serial_below, b.serial_below = 0, n + 1
+    host = []
+    build = a._build_list
+    a._build_list = lambda *args: (host.append(args), build(*args))[1]
     a.step(n, 1e-5, steps)
     b.step(n, 1e-5, steps)
     assert a.sorts >= 3 and a.sorts == b.sorts
+    rebuilds = a.neighbour_stats()["neighbour_rebuilds"]
+    assert rebuilds == b.neighbour_stats()["neighbour_rebuilds"] and len(host) == a.sorts < rebuilds
     assert np.array_equal(a.ident.to_numpy(), b.ident.to_numpy())
     assert np.array_equal(a.positions(n), b.positions(n)) and np.array_equal(a.spins(n), b.spins(n))
 

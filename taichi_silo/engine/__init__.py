@@ -82,8 +82,9 @@ class Engine(State, Rebuild, Schedules, Pairs, Gather):
         self.team_chunk_min = tuning.TEAM_CHUNK_MIN
         self.fuse_chunk = tuning.FUSE_CHUNK
         self.serial_build_below = tuning.SERIAL_BUILD_BELOW
-        # the team loop rebuilds a due list inside its launch below serial_build_below grains (compiled in)
+        # the team loop rebuilds a due list inside its launch (compiled in), below inline_below grains
         self.inline_build = bool(tuning.INLINE_BUILD) and self.step_loops and self.threads > 1
+        self.inline_below = tuning.INLINE_BUILD_BELOW
         self._init_state(model)         # state.py
         self._init_lists(model)         # rebuild.py
         self._init_schedules()          # schedules.py

@@ -100,7 +100,7 @@ class Schedules:
                 if self._need:
                     self._build_list(n_active, nz, n_active < self.serial_build_below, steps - left)
                 r = self._steps_team(n_active, dt, left, steps - left, pe, se, nz,
-                                     1 if n_active < min(self.serial_build_below, self.sort_from) else 0)
+                                     self._inline_steps(n_active, steps - left, left))
                 if r & 2:
                     raise RuntimeError(f"a thread barrier of the step loop waited more than {self.spin_max} polls "
                                        f"for the other {self.threads - 1} CPU thread(s); rerun with --threads 1")
@@ -118,6 +118,18 @@ class Schedules:
                 done += r >> 1
                 self._need = (r & 1) != 0
         self.steps_done += steps
+
+    def _inline_steps(self, n: int, s0: int, left: int) -> int:
+        """How many of the next team launch's ``left`` steps may rebuild a due list inside the launch: all of them
+        below ``sort_from`` grains, none from ``inline_below``; from ``sort_from``, those before the next sort is
+        due (``_build_list`` sorts on the host: it ends the launch).  ``s0``: steps of the ``step`` call so far."""
+        if not self.inline_build or n >= self.inline_below:
+            return 0
+        if n < self.sort_from:
+            return left
+        if n != self._sorted_n:
+            return 0
+        return max(0, min(left, self._sorted_at + self.sort_every - self.steps_done - s0))
 
     @ti.kernel
     def _set_path(self, z: ti.types.ndarray(), count: ti.i32):
@@ -243,10 +255,10 @@ class Schedules:
         same per-grain arithmetic as ``_step``, the same bits.  Returns 4 x steps done + 2 (a barrier timed
         out) + 1 (a rebuild is due).  ``s0``: steps of the ``step`` call before this launch (the base path and the
         samples, ``pe`` and ``se``); thread 0 sums a sampled step's forces while the others start the next pass 1
-        (which reads no sensor).  ``inline`` (below ``serial_build_below`` and ``sort_from`` grains, where the host
-        would rebuild on its own thread with no sort): a due rebuild does not end the launch; the positions go back to x, thread 0
-        rebuilds the list (the host's serial rebuild, the same loops: the same list) between two barriers and
-        the steps go on (each new launch wakes the pool: 1.8-5.7 ms on the 2-core VM, against 56 us a step)."""
+        (which reads no sensor).  ``inline`` (``_inline_steps``): a rebuild due after fewer than ``inline`` steps
+        does not end the launch (one due later, when a sort is due, does): the positions go back to x, thread 0
+        rebuilds the list (the host's serial rebuild, the same loops: the same list as its parallel one) between
+        two barriers and the steps go on (each new launch wakes the pool: 1.8-5.7 ms on the 2-core VM, against 56 us a step)."""
         for c in ti.static((T_BAR, T_DONE, T_TIMEOUT)):
             self.team[c] = 0
         for c in ti.static((T_CHUNK1, T_CHUNK2)):
@@ -301,7 +313,7 @@ class Schedules:
                     elif self.nl.state[S_NEED] != 0:
                         go = 0
                         if ti.static(self.inline_build):
-                            if inline != 0 and done < count:
+                            if done < inline:       # (inline <= count)
                                 go = 1
                                 if ph == 1:     # the positions back to x, each block its grains (see _xr)
                                     for i in range(lo, hi):

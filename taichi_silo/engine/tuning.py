@@ -22,10 +22,14 @@ PARALLEL_BUILD = None
 # thread's id range either way).  1,592 settled grains on the 2-core VM: 0.52 ms a rebuild against 0.83-0.85 ms
 # for the parallel loops (each wakes the thread pool); and a run below it compiles one rebuild kernel, not two
 SERIAL_BUILD_BELOW = 4096
-# CPU team loop, below SERIAL_BUILD_BELOW (and SORT_FROM) grains: a due list rebuild runs inside the launch, on
-# thread 0 between two barriers, instead of ending it (the main job: 84 steps a team launch, and each launch wakes
-# the pool: 1.8-5.7 ms on the 2-core VM against 56 us a step inside one); False: every rebuild ends the launch
+# CPU team loop: a due list rebuild runs inside the launch, on thread 0 between two barriers, instead of ending it
+# (the main job: 84 steps a team launch, and each launch wakes the pool: 1.8-5.7 ms on the 2-core VM against 56 us
+# a step inside one); from SORT_FROM grains only while no sort is due (a sort ends the launch); False: every
+# rebuild ends the launch
 INLINE_BUILD = True
+# ... below this many active grains (above it a due rebuild ends the launch, and the host rebuilds in parallel
+# loops from SERIAL_BUILD_BELOW)
+INLINE_BUILD_BELOW = 1 << 30
 # None: one launch a step off the CPU only; True: the CPU runs the GPU's step path too (tests, gpu_check dry run)
 KERNEL_STEPS = None
 # one launch a step: the host launches this many, then reads back once how many ran and whether a rebuild is
