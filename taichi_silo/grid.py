@@ -29,6 +29,25 @@ def even(k: int) -> int:
     return int(k) + (int(k) & 1)
 
 
+def size_class(k: int) -> int:
+    """The length of a field for k elements: k rounded up to the next of 2^j x (1, 1.25, 1.5, 1.75), at least 16, up
+    to ``tuning.SIZE_CLASS_UP_TO`` elements (above it, or with ``tuning.SIZE_CLASSES`` off: ``even(k)``).  Taichi's
+    kernel cache keys every kernel on the shapes of the fields it touches, so a run whose fields had their exact
+    lengths compiled every kernel again for each new grain count, tube or pair capacity; with size classes, runs
+    of nearby sizes (another fill mass, a neighbouring tube, the tests' small columns) share their compiled
+    kernels.  At most 25 % more slots; the slots past the run's count are padding that no loop touches."""
+    from .engine import tuning
+    k = int(k)
+    if not tuning.SIZE_CLASSES or k > tuning.SIZE_CLASS_UP_TO:
+        return even(k)
+    j = 2
+    while True:
+        for m in (4, 5, 6, 7):
+            if m << j >= k:
+                return m << j
+        j += 1
+
+
 def np_type(field):
     """The numpy type of a field's elements, without a ``to_numpy`` (Taichi compiles a copy kernel for each field
     it copies)."""
@@ -100,12 +119,15 @@ class Grid:
         self.dims = tuple(int(d) for d in dims)
         self.capacity = even(capacity)
         self.cell_count_total = self.dims[0] * self.dims[1] * self.dims[2]
+        # the cell arrays' length (size_class: grids of nearby sizes share compiled kernels); cells past
+        # cell_count_total are padding that no loop reaches
+        self.cell_slots = size_class(self.cell_count_total + 1)
         self.parallel = bool(parallel)
         if not geometry_only:
-            self.scan = BlockScan(max(capacity, self.cell_count_total + 1))
-            self.count = ti.field(ti.i32, even(self.cell_count_total))
-            self.start = ti.field(ti.i32, even(self.cell_count_total + 1))
-            self.fill = ti.field(ti.i32, even(self.cell_count_total))
+            self.scan = BlockScan(max(self.capacity, self.cell_slots))
+            self.count = ti.field(ti.i32, self.cell_slots)
+            self.start = ti.field(ti.i32, self.cell_slots)
+            self.fill = ti.field(ti.i32, self.cell_slots)
             self.cell_of = ti.field(ti.i32, even(capacity))
             self.sorted_id = ti.field(ti.i32, even(capacity))
         self.geom = ti.field(float, 6)     # origin xyz, 1 / cell edge xyz
@@ -165,7 +187,7 @@ class Grid:
     def _build_parallel(self, x, n, nz, cells):
         """The loops run over fixed ranges (every cell, every grain slot) with the run-time bound inside: one GPU
         thread an entry, not Taichi's 65,536 of a run-time range (engine/pairs.py ``_pairs``)."""
-        for c in range(self.cell_count_total):
+        for c in range(self.cell_slots):
             if c < cells:
                 self.count[c] = 0
                 self.fill[c] = 0
@@ -179,7 +201,7 @@ class Grid:
             if i < n:
                 c = self.cell_of[i]
                 self.sorted_id[self.start[c] + ti.atomic_add(self.fill[c], 1)] = i
-        for c in range(self.cell_count_total):      # ascending ids within a cell, as the serial scatter leaves them
+        for c in range(self.cell_slots):            # ascending ids within a cell, as the serial scatter leaves them
             if c < cells:
                 insertion_sort(self.sorted_id, self.start[c], self.count[c])
 

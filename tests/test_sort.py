@@ -116,5 +116,7 @@ def test_insert_after_a_sort_only_appends_and_set_state_restores_the_slots(ti_f6
     x = a.positions(300)
     a.set_state(x, np.zeros_like(x))
     assert np.array_equal(a.ident.to_numpy(), np.arange(a.capacity))
-    assert np.array_equal(a.radius.to_numpy(), model.radius.astype(a.radius.to_numpy().dtype))
+    r = a.radius.to_numpy()
+    assert np.array_equal(r[:len(model.radius)], model.radius.astype(r.dtype))
+    assert np.all(r[len(model.radius):] == 1.0)     # the size class's padding slots (grid.py size_class)
     assert np.array_equal(a.positions(300), x)

@@ -19,7 +19,7 @@ from .layout import H_BASE, H_WALL
 
 class Rebuild:
     def _init_lists(self, model):
-        n, npairs = self.capacity, model.pair_capacity
+        n, npairs = self.capacity, self.pair_slots
         cfg = ti.lang.impl.current_cfg()
         # binning and scans in parallel loops off the CPU (a serial loop on a GPU is one thread); PARALLEL_BUILD
         # overrides (tests run the GPU variant on the CPU)
@@ -37,7 +37,7 @@ class Rebuild:
         # spatial sort (SORT_FROM): slot k holds grain ident[k]; perm[k] = the slot it came from at the last sort
         self.ident = ti.field(ti.i32, n)
         self.perm = ti.field(ti.i32, n)
-        self.sort_count = ti.field(ti.i32, even(2 * self.grid.cell_count_total + 1))   # bins of _sort, + 1
+        self.sort_count = ti.field(ti.i32, even(2 * self.grid.cell_slots + 1))   # bins of _sort, + 1
         # the sort's counting sort is serial: one thread on a GPU, every SORT_EVERY steps; off there until a
         # parallel one is built and measured (no GPU was lent to measure either)
         self.sort_from = tuning.SORT_FROM if self.step_loops else 1 << 30

@@ -2,7 +2,7 @@
 
 Contract
 - ``_init_state(model)`` allocates the SoA fields for ``model.capacity`` grains and ``model.pair_capacity`` pair
-  slots; a field that an effect needs exists only when the scene switches that effect on.  Positions ``x`` are
+  slots, each rounded up to its size class (grid.py ``size_class``: runs of nearby sizes share compiled kernels); a field that an effect needs exists only when the scene switches that effect on.  Positions ``x`` are
   f64 in both precisions, in two buffers used in turn by the steps (``x``, ``x_old``; pairs.py ``_xr``);
   everything else is in the working precision.
 - ``insert``, ``set_state``, ``set_base_z``, ``set_active_height``: the host's ways in.  After a spatial sort
@@ -15,7 +15,7 @@ Contract
 import numpy as np
 import taichi as ti
 
-from ..grid import even, np_type
+from ..grid import even, np_type, size_class
 from ..model import PAIRS, Model
 from ..neighbours import S_BUILDS, S_LAST, S_MAX, S_OVERFLOW
 from .layout import (D_COUNT, D_EK, D_EP, D_NONFINITE, D_NONFINITE_I, D_OUTSIDE, D_OUTSIDE_I, D_OVERLAP,
@@ -25,10 +25,11 @@ from .layout import (D_COUNT, D_EK, D_EP, D_NONFINITE, D_NONFINITE_I, D_OUTSIDE,
 
 class State:
     def _init_state(self, model: Model):
-        # even lengths (grid.py ``even``): grains past model.capacity are padding and never active
-        n = even(model.capacity)
+        # lengths in size classes (grid.py ``size_class``: runs of nearby sizes share compiled kernels), all even;
+        # grains past model.capacity are padding and never active
+        n = size_class(model.capacity)
         self.capacity = n
-        npairs = even(model.pair_capacity)
+        npairs = self.pair_slots = size_class(model.pair_capacity)
         self.x = ti.Vector.field(3, ti.f64, n)      # f64 in both precisions (module docstring)
         self.x_old = ti.Vector.field(3, ti.f64, n)  # the positions' second buffer (_xr); scratch between launches
         self.v = ti.Vector.field(3, float, n)

@@ -49,3 +49,7 @@ LANE_CAP = 1024
 LANES = 4
 # the same in the team loop: 1.1-1.16x faster there than 4, 0.95x on one thread, twice the compile time
 TEAM_LANES = 8
+# field lengths rounded up to size classes (grid.py ``size_class``) up to this many elements, so that runs of nearby
+# sizes share compiled kernels (Taichi's cache keys a kernel on its fields' shapes); above it exact (memory)
+SIZE_CLASSES = True
+SIZE_CLASS_UP_TO = 1 << 17
