@@ -258,7 +258,8 @@ class Schedules:
         (which reads no sensor).  ``inline`` (``_inline_steps``): a rebuild due after fewer than ``inline`` steps
         does not end the launch (one due later, when a sort is due, does): the positions go back to x, thread 0
         rebuilds the list (the host's serial rebuild, the same loops: the same list as its parallel one) between
-        two barriers and the steps go on (each new launch wakes the pool: 1.8-5.7 ms on the 2-core VM, against 56 us a step)."""
+        two barriers and the steps go on (each new launch wakes the pool: 1.8-5.7 ms on the 2-core VM, against 56 us
+        a step)."""
         for c in ti.static((T_BAR, T_DONE, T_TIMEOUT)):
             self.team[c] = 0
         for c in ti.static((T_CHUNK1, T_CHUNK2)):

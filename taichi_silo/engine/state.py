@@ -2,8 +2,9 @@
 
 Contract
 - ``_init_state(model)`` allocates the SoA fields for ``model.capacity`` grains and ``model.pair_capacity`` pair
-  slots, each rounded up to its size class (grid.py ``size_class``: runs of nearby sizes share compiled kernels); a field that an effect needs exists only when the scene switches that effect on.  Positions ``x`` are
-  f64 in both precisions, in two buffers used in turn by the steps (``x``, ``x_old``; pairs.py ``_xr``);
+  slots, each rounded up to its size class (grid.py ``size_class``: runs of nearby sizes share compiled kernels);
+  a field that an effect needs exists only when the scene switches that effect on.  Positions ``x`` are f64 in
+  both precisions, in two buffers used in turn by the steps (``x``, ``x_old``; pairs.py ``_xr``);
   everything else is in the working precision.
 - ``insert``, ``set_state``, ``set_base_z``, ``set_active_height``: the host's ways in.  After a spatial sort
   (rebuild.py) only new grains may be inserted; ``set_state`` puts every grain back in its own slot.
