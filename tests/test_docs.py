@@ -13,7 +13,7 @@ def test_readme_opens_with_the_two_commands_ci_uses():
     readme = (ROOT / "README.md").read_text()
     ci = (ROOT / ".ci" / "run").read_text()
     assert "python -m taichi_silo scene soybean_50mm" in readme
-    assert "CI=1 python -m pytest -q" in readme and "python -m pytest -q" in ci
+    assert "CI=1 python -m pytest -q -n auto" in readme and "python -m pytest -q -n auto" in ci
 
 
 def test_the_readmes_python_example_runs(tmp_path, monkeypatch, capsys):
