@@ -40,6 +40,7 @@ def _cpus_usable() -> int:
     return max(1, n)
 
 
+@pytest.hookimpl(optionalhook=True)      # a run without pytest-xdist (-p no:xdist) does not know the hook
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (the README's test command): one pytest-xdist worker a usable CPU, at most 8 (each worker holds
     its own Taichi runtime, about 350 MB).  xdist's own count (psutil's physical cores) sees a container's host."""
