@@ -1,4 +1,5 @@
-"""Which GPU backends this machine really has: Taichi's own probe plus the Vulkan device types.
+"""Which GPU backends this machine really has (Taichi's own probe plus the Vulkan device types), and how many CPUs
+this process may use (``usable_cpus``).
 
 Contract: ``probe(arch)`` starts Taichi on ``arch`` (``gpu``, ``cuda``, ``vulkan``, ``metal``) in a subprocess
 (on some CPU-only machines ``ti.init`` on a GPU arch crashes the interpreter instead of falling back) and returns
@@ -14,9 +15,27 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import json
+import os
 import subprocess
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
+
+CPU_MAX = Path("/sys/fs/cgroup/cpu.max")     # cgroup v2: "QUOTA PERIOD" (microseconds) or "max PERIOD"
+
+
+def usable_cpus(cpu_max: Path = CPU_MAX) -> int:
+    """CPUs this process may run on at once: its affinity mask (``taskset``, a batch system's CPU set), less a
+    cgroup v2 CPU quota where one is set (``docker --cpus 2`` on a 64-core host: 2), rounded down, at least 1.
+    ``os.cpu_count()`` counts the host's CPUs in both cases."""
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        quota, period = cpu_max.read_text().split()[:2]
+        if quota != "max":
+            n = min(n, int(quota) // int(period))
+    except (OSError, ValueError):
+        pass
+    return max(1, n)
 
 # VkPhysicalDeviceType
 DEVICE_TYPES = {0: "other", 1: "integrated", 2: "discrete", 3: "virtual", 4: "cpu"}

@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .devices import usable_cpus
 
 COLUMNS = ("level", "m_t_kg", "m_a_mean_kg", "m_a_std_kg", "m_a_sem_kg", "m_a_min_kg", "m_a_max_kg", "seeds")
 
@@ -62,7 +63,7 @@ def run_seeds(scene: str, seeds, out, overrides=(), quality: str = "balanced", p
     specs = [RunSpec(scene=str(scene), seed=s, precision=precision, overrides=tuple(overrides),
                      label=f"{name}_s{s}", record=record and k == 0, quality=quality, arch=arch)
              for k, s in enumerate(seeds)]
-    cores = os.cpu_count() or 1
+    cores = usable_cpus()     # devices.py: the affinity mask and a container's CPU quota
     if jobs is None:
         jobs = min(len(specs), max(1, cores // threads) if threads else cores)
     threads = threads or max(1, cores // jobs)

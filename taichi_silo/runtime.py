@@ -80,8 +80,9 @@ def default_threads(note: bool = True) -> int:
     that another process holds makes every wait last a time slice: the README's scene ran 179 s on two threads
     with one core busy, 85 s on one thread, 70 s on two threads alone (docs/performance.md).  So
     with k other tasks running on C cores this takes C - k threads (at least 1) and says so on stderr;
-    ``--threads`` or TAICHI_SILO_THREADS overrides it."""
-    cores = os.cpu_count() or 1
+    ``--threads`` or TAICHI_SILO_THREADS overrides it.  C is the CPUs this process may use (devices.py
+    ``usable_cpus``: its affinity mask and a container's CPU quota), not the host's."""
+    cores = devices.usable_cpus()
     others = others_running() if cores > 1 else 0
     if others is None:
         return cores
@@ -128,13 +129,14 @@ def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: 
     if want == "vulkan":
         device = pr.vulkan_text()
     explicit = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0"))
-    threads = explicit or (default_threads() if want is None else (os.cpu_count() or 1))
-    cores = os.cpu_count() or 1
+    cores = devices.usable_cpus()
+    threads = explicit or (default_threads() if want is None else cores)
     if threads > cores and want is None:
-        # Taichi's CPU thread pool runs at most one worker a logical CPU; the step loop's threads wait for each
-        # other, so more threads than workers would wait for a thread that never starts (engine.py _steps_team)
-        print(f"taichi_silo: {threads} CPU threads asked for, {cores} cores: running {cores} (the step loop needs "
-              f"all its threads running at once)", file=sys.stderr)
+        # Taichi's CPU thread pool runs at most one worker a logical CPU, and the step loop's threads wait for each
+        # other twice a step: more threads than the CPUs this process may use would wait for a thread that never
+        # starts, or for one that the quota or the affinity mask keeps off a CPU (engine.py _steps_team)
+        print(f"taichi_silo: {threads} CPU threads asked for, {cores} usable core{'s' if cores > 1 else ''}: "
+              f"running {cores} (the step loop needs all its threads running at once)", file=sys.stderr)
         threads = cores
     if want is None:
         kwargs["cpu_max_num_threads"] = threads

@@ -27,24 +27,13 @@ def ti_f32():
     return runtime.init("cpu", "f32")
 
 
-def _cpus_usable() -> int:
-    """CPUs this process may run on: its affinity mask, less a cgroup v2 CPU quota where one is set (a container
-    limited to 2 CPUs on a 64-core host)."""
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    try:
-        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
-        if quota != "max":
-            n = min(n, max(1, int(quota) // int(period)))
-    except (OSError, ValueError):
-        pass
-    return max(1, n)
-
-
 @pytest.hookimpl(optionalhook=True)      # a run without pytest-xdist (-p no:xdist) does not know the hook
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (the README's test command): one pytest-xdist worker a usable CPU, at most 8 (each worker holds
-    its own Taichi runtime, about 350 MB).  xdist's own count (psutil's physical cores) sees a container's host."""
-    return min(_cpus_usable(), 8)
+    its own Taichi runtime, about 350 MB).  xdist's own count (psutil's physical cores) sees a container's host;
+    taichi_silo's own count (devices.py ``usable_cpus``: the affinity mask and a cgroup CPU quota) does not."""
+    from taichi_silo.devices import usable_cpus
+    return min(usable_cpus(), 8)
 
 
 def scene_text(name: str) -> str:

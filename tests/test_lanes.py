@@ -109,14 +109,14 @@ def test_more_threads_than_cores_are_capped_with_a_note(capsys):
     """Taichi's CPU pool runs at most one worker a core, and the team loop's threads wait for each other: a
     thread more than the cores would never start and its partners would wait for it until the barrier's
     timeout.  runtime.init runs as many threads as there are cores and says so; the engine never plans more."""
-    import os
-    from taichi_silo import runtime
-    cores = os.cpu_count() or 1
+    from taichi_silo import devices, runtime
+    cores = devices.usable_cpus()
     try:
         info = runtime.init("cpu", "f64", cpu_threads=cores + 1)
         assert info.cpu_threads == cores
         err = capsys.readouterr().err
-        assert f"{cores + 1} CPU threads asked for, {cores} cores: running {cores}" in err
+        cs = "s" if cores > 1 else ""
+        assert f"{cores + 1} CPU threads asked for, {cores} usable core{cs}: running {cores}" in err
         a = pour(pytest.MonkeyPatch(), 4, serial=False, steps=300)
         assert a.threads == cores
     finally:

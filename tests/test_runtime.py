@@ -45,11 +45,10 @@ def test_default_threads_leave_the_cores_other_processes_hold(monkeypatch, capsy
     """Without --threads, a run takes the cores that other running tasks leave free (the step loop's threads
     wait for each other: one busy core slowed a two-thread run 2x, docs/performance.md), says so,
     and never takes fewer than one."""
-    import os
     import subprocess
     import sys
     from taichi_silo import runtime
-    cores = os.cpu_count() or 1
+    cores = devices.usable_cpus()
     monkeypatch.setattr(runtime, "others_running", lambda: 0)
     assert runtime.default_threads() == cores and capsys.readouterr().err == ""
     monkeypatch.setattr(runtime, "others_running", lambda: 1)
@@ -70,3 +69,34 @@ def test_default_threads_leave_the_cores_other_processes_hold(monkeypatch, capsy
         assert n is None or n >= 1
     finally:
         busy.kill()
+
+
+def test_usable_cpus_are_the_affinity_mask_less_a_container_quota(tmp_path):
+    """``docker --cpus 1.5`` on a larger host writes "150000 100000" to cpu.max: one CPU, not the host's count."""
+    import os
+    mask = len(os.sched_getaffinity(0))
+    f = tmp_path / "cpu.max"
+    assert devices.usable_cpus(tmp_path / "absent") == mask
+    for text, want in (("max 100000", mask), ("150000 100000", 1), ("50000 100000", 1),
+                       (f"{(mask + 3) * 100000} 100000", mask), ("2x0 100000", mask), ("", mask)):
+        f.write_text(text + "\n")
+        assert devices.usable_cpus(f) == want, text
+
+
+def test_a_run_pinned_to_one_cpu_takes_one_thread_and_caps_a_request_with_a_note():
+    """A process limited to one CPU (taskset, a batch system's CPU set) on a larger machine: its team loop's two
+    threads would wait for each other through time slices; the default is one thread, and --threads 2 is capped
+    to one with the note."""
+    import os
+    import subprocess
+    import sys
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("one usable CPU here: nothing to pin")
+    code = (f"import os; os.sched_setaffinity(0, {{{cpus[0]}}}); from taichi_silo import runtime; "
+            "print(runtime.init('cpu', 'f64').cpu_threads, runtime.init('cpu', 'f64', cpu_threads=2).cpu_threads)")
+    env = {k: v for k, v in os.environ.items() if k != "TAICHI_SILO_THREADS"}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split()[-2:] == ["1", "1"]
+    assert "2 CPU threads asked for, 1 usable core: running 1" in p.stderr

@@ -33,6 +33,8 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ..devices import usable_cpus
+
 FINAL = ("complete", "unstable")          # statuses that a rerun would not change
 RESULT_FILES = ("levels.csv", "summary.json", "diagnostics.csv", "log.txt")
 
@@ -208,7 +210,7 @@ def run_all(specs: list[RunSpec], root: Path, jobs: int | None = None, threads: 
 
 
 def _run_local(todo, root, jobs, threads, results, on_done, total):
-    cores = os.cpu_count() or 1
+    cores = usable_cpus()     # devices.py: the affinity mask and a container's CPU quota
     if jobs is None:
         jobs = max(1, cores // (threads or 1)) if threads else cores
     jobs = max(1, min(jobs, len(todo) or 1))
