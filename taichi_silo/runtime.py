@@ -79,16 +79,19 @@ def default_threads(note: bool = True) -> int:
     The engine's step loop (engine.py ``_steps_team``) has its threads wait for each other twice a step; a core
     that another process holds makes every wait last a time slice: the README's scene ran 179 s on two threads
     with one core busy, 85 s on one thread, 70 s on two threads alone (docs/performance.md).  So
-    with k other tasks running on C cores this takes C - k threads (at least 1) and says so on stderr;
-    ``--threads`` or TAICHI_SILO_THREADS overrides it.  C is the CPUs this process may use (devices.py
-    ``usable_cpus``: its affinity mask and a container's CPU quota), not the host's."""
+    with k other tasks running on the host's H CPUs this takes H - k threads, at most the C CPUs this process
+    may use (devices.py ``usable_cpus``: its affinity mask and a container's CPU quota) and at least 1, and says
+    so on stderr; ``--threads`` or TAICHI_SILO_THREADS overrides it.  The count of running tasks
+    (/proc/loadavg) is the host's, also inside a container: a container limited to 2 CPUs on a busy 64-core host
+    still takes 2."""
     cores = devices.usable_cpus()
+    host = max(os.cpu_count() or 1, cores)
     others = others_running() if cores > 1 else 0
     if others is None:
         return cores
-    threads = max(1, cores - others)
+    threads = max(1, min(cores, host - others))
     if threads < cores and note:
-        print(f"taichi_silo: {others} other task{'s' if others > 1 else ''} running on {cores} cores: {threads} "
+        print(f"taichi_silo: {others} other task{'s' if others > 1 else ''} running on {host} cores: {threads} "
               f"CPU thread{'s' if threads > 1 else ''}, since the step loop's threads wait for each other and a "
               f"busy core slows them all; --threads N overrides", file=sys.stderr)
     return threads

@@ -45,20 +45,29 @@ def test_default_threads_leave_the_cores_other_processes_hold(monkeypatch, capsy
     """Without --threads, a run takes the cores that other running tasks leave free (the step loop's threads
     wait for each other: one busy core slowed a two-thread run 2x, docs/performance.md), says so,
     and never takes fewer than one."""
+    import os
     import subprocess
     import sys
     from taichi_silo import runtime
     cores = devices.usable_cpus()
+    host = max(os.cpu_count() or 1, cores)     # the running tasks counted are the host's
     monkeypatch.setattr(runtime, "others_running", lambda: 0)
     assert runtime.default_threads() == cores and capsys.readouterr().err == ""
     monkeypatch.setattr(runtime, "others_running", lambda: 1)
     if cores > 1:
-        assert runtime.default_threads() == cores - 1
-        assert "1 other task running" in capsys.readouterr().err
-    monkeypatch.setattr(runtime, "others_running", lambda: 10 * cores)
+        assert runtime.default_threads() == min(cores, host - 1)
+        if host == cores:
+            assert "1 other task running" in capsys.readouterr().err
+    monkeypatch.setattr(runtime, "others_running", lambda: 10 * host)
     assert runtime.default_threads() == 1
     monkeypatch.setattr(runtime, "others_running", lambda: None)     # no /proc/loadavg
     assert runtime.default_threads() == cores
+    # a container limited to 2 CPUs on a 64-core host
+    monkeypatch.setattr(devices, "usable_cpus", lambda: 2)
+    monkeypatch.setattr(os, "cpu_count", lambda: 64)
+    for others, want in ((0, 2), (40, 2), (62, 2), (63, 1), (200, 1)):
+        monkeypatch.setattr(runtime, "others_running", lambda k=others: k)
+        assert runtime.default_threads(note=False) == want, others
     # the real count sees a busy process beside it
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
