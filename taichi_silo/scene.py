@@ -156,7 +156,9 @@ def resolve_scene(name_or_path: str | Path) -> Path:
     import os
     text = str(name_or_path)
     p = Path(text)
-    if p.suffix == ".toml" or os.sep in text or p.exists():
+    if p.suffix == ".toml" or os.sep in text or p.is_file():     # a folder named like a scene does not hide it
+        if p.is_dir():
+            raise SceneError(f"{p}: a folder, not a scene file (a .toml file or a scene name)")
         if not p.exists():
             raise SceneError(f"{p}: scene file not found")
         return p

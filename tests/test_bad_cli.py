@@ -42,6 +42,17 @@ def test_cli_unknown_scene_without_close_names(capsys):
     assert "unknown scene 'zzzzzzzz'" in line and "did you mean" not in line and "list" in line
 
 
+def test_a_folder_named_like_a_scene_does_not_hide_it(capsys, tmp_path, monkeypatch):
+    """``--out smoke`` leaves a folder ``smoke`` in the working directory: ``scene smoke`` still runs the scene, and
+    the folder given as a path is a one-line error that says it is a folder."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "smoke").mkdir()
+    rc, out, err = run_cli(capsys, "check", "smoke")
+    assert rc == 0 and "Traceback" not in err and "smoke" in out, err
+    line = one_line_error(*run_cli(capsys, "check", "smoke/")[::2])
+    assert "smoke: a folder, not a scene file" in line
+
+
 @pytest.mark.parametrize("argv, want", [
     (["scene", "smoke", "--bogus"], "--bogus"),
     (["scene", "smoke", "--precision", "f16"], "f16"),
