@@ -97,6 +97,28 @@ def default_threads(note: bool = True) -> int:
     return threads
 
 
+def _explicit_threads(cpu_threads: int | None) -> int:
+    """The CPU threads asked for: ``cpu_threads`` (the API's ``threads``, the CLI's ``--threads``), else the
+    environment's TAICHI_SILO_THREADS, else 0 (none: ``default_threads``).  UsageError for a count below 1 or a
+    variable that is not a whole number (Taichi would crash on a negative thread count)."""
+    if cpu_threads is not None and cpu_threads != 0:
+        if isinstance(cpu_threads, bool) or not isinstance(cpu_threads, int) or cpu_threads < 1:
+            raise UsageError(f"threads={cpu_threads!r}: allowed a whole number >= 1 (None: the cores other "
+                             f"running processes leave free)")
+        return cpu_threads
+    env = os.environ.get("TAICHI_SILO_THREADS", "").strip()
+    if not env:
+        return 0
+    try:
+        n = int(env)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise UsageError(f"environment TAICHI_SILO_THREADS={env!r}: allowed a whole number >= 1 (unset: the cores "
+                         f"other running processes leave free)")
+    return n
+
+
 def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: bool = True,
          cpu_threads: int | None = None) -> RuntimeInfo:
     """Initialise Taichi.  ``arch``: ``cpu``; ``gpu`` (a hardware GPU backend if there is one, else the CPU with a
@@ -131,7 +153,7 @@ def init(arch: str = "cpu", precision: str = "f64", debug: bool = False, quiet: 
         raise UsageError("--precision f64: Metal has no 64-bit floats; use --precision f32 on --arch metal")
     if want == "vulkan":
         device = pr.vulkan_text()
-    explicit = cpu_threads or int(os.environ.get("TAICHI_SILO_THREADS", "0"))
+    explicit = _explicit_threads(cpu_threads)
     cores = devices.usable_cpus()
     threads = explicit or (default_threads() if want is None else cores)
     if threads > cores and want is None:

@@ -53,6 +53,24 @@ def test_a_folder_named_like_a_scene_does_not_hide_it(capsys, tmp_path, monkeypa
     assert "smoke: a folder, not a scene file" in line
 
 
+@pytest.mark.parametrize("value", ["abc", "-3", "0", "2.5"])
+def test_a_bad_thread_count_in_the_environment_is_a_one_line_error(capsys, tmp_path, monkeypatch, value):
+    """TAICHI_SILO_THREADS that is not a whole number >= 1: one line naming the variable and its value (a negative
+    count reached Taichi's thread pool, which crashed with a C++ error)."""
+    monkeypatch.setenv("TAICHI_SILO_THREADS", value)
+    line = one_line_error(*run_cli(capsys, "scene", "smoke", "--no-record", "--out", str(tmp_path))[::2])
+    assert f"TAICHI_SILO_THREADS={value!r}" in line and ">= 1" in line
+
+
+def test_a_bad_thread_count_from_python_is_a_usage_error(monkeypatch):
+    import taichi_silo as ts
+    from taichi_silo.errors import UsageError
+    monkeypatch.delenv("TAICHI_SILO_THREADS", raising=False)
+    for bad in (-2, 1.5, True):
+        with pytest.raises(UsageError, match=r"threads=.*: allowed a whole number >= 1"):
+            ts.run("smoke", record=False, threads=bad)
+
+
 @pytest.mark.parametrize("argv, want", [
     (["scene", "smoke", "--bogus"], "--bogus"),
     (["scene", "smoke", "--precision", "f16"], "f16"),
