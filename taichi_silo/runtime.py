@@ -9,6 +9,7 @@ Nothing else in the package imports-and-initialises Taichi.  Fast math is off (I
 """
 from __future__ import annotations
 
+import numbers
 import os
 import sys
 import time
@@ -102,10 +103,10 @@ def _explicit_threads(cpu_threads: int | None) -> int:
     environment's TAICHI_SILO_THREADS, else 0 (none: ``default_threads``).  UsageError for a count below 1 or a
     variable that is not a whole number (Taichi would crash on a negative thread count)."""
     if cpu_threads is not None and cpu_threads != 0:
-        if isinstance(cpu_threads, bool) or not isinstance(cpu_threads, int) or cpu_threads < 1:
+        if isinstance(cpu_threads, bool) or not isinstance(cpu_threads, numbers.Integral) or cpu_threads < 1:
             raise UsageError(f"threads={cpu_threads!r}: allowed a whole number >= 1 (None: the cores other "
                              f"running processes leave free)")
-        return cpu_threads
+        return int(cpu_threads)
     env = os.environ.get("TAICHI_SILO_THREADS", "").strip()
     if not env:
         return 0

@@ -69,6 +69,9 @@ def test_a_bad_thread_count_from_python_is_a_usage_error(monkeypatch):
     for bad in (-2, 1.5, True):
         with pytest.raises(UsageError, match=r"threads=.*: allowed a whole number >= 1"):
             ts.run("smoke", record=False, threads=bad)
+    import numpy as np
+    from taichi_silo import runtime
+    assert runtime._explicit_threads(np.int64(2)) == 2 and runtime._explicit_threads(None) == 0   # numpy counts too
 
 
 @pytest.mark.parametrize("argv, want", [
