@@ -90,7 +90,7 @@ LOOP_RE = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps
 VERSION_RE = re.compile(r"LAMMPS \(([^)]*)\)")
 FORCE_FILE = "force_series.txt"
 # how a dense packing starts before its settle (part of the cache key): "stacked" = stacked_packing; the
-# simple-cubic 50 % lattice used before session 5 bounced for the whole settle above 10k (1.4 contacts a grain)
+# simple-cubic 50 % lattice (the alternative) bounced for the whole settle above 10k (1.4 contacts a grain)
 DENSE_INIT = "stacked"
 
 
