@@ -23,7 +23,7 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
 
     @ti.kernel
     def k_gather_integrate(n: ti.i32, dt: float):
-        eng._gather_integrate(n, dt, 1, 0)   # (writes x_old: x stays, see pairs.py _xr)
+        eng._gather_integrate(n, dt, 1, 0, eng.pos64[1])   # (writes x_old: x stays, see pairs.py _xr)
 
     touch = ti.field(ti.i32, ())
 
@@ -63,7 +63,8 @@ def breakdown(ti, eng, n, dt, reps) -> dict:
     b0 = eng.neighbour_stats()["neighbour_rebuilds"]
     res = dict(step=timed(eng.step, n, dt, 1))
     res["rebuild_interval"] = (reps + 1) / max(1, eng.neighbour_stats()["neighbour_rebuilds"] - b0)
-    res.update(rebuild=timed(eng._rebuild, n, nz, serial), binning=timed(k_bin, n, nz), pairs=timed(k_pairs, n, dt),
+    res.update(rebuild=timed(eng._rebuild, n, nz, serial), rebuild_serial=timed(eng._rebuild, n, nz, True),
+               binning=timed(k_bin, n, nz), pairs=timed(k_pairs, n, dt),
                gather_integrate=timed(k_gather_integrate, n, dt), empty_launch=timed(k_empty))
     res.update(stats)
     res["skin"] = eng.nl.skin
