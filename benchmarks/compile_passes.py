@@ -51,6 +51,14 @@ def parse(text: str) -> dict:
     return out
 
 
+def _value(text: str):
+    """A --set value as the scene's TOML would read it: a number or boolean, else the text itself."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scene", nargs="?", default="soybean_50mm")
@@ -58,7 +66,7 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
-    sets = {k: json.loads(v) for k, v in (s.split("=", 1) for s in a.sets)}
+    sets = {k: _value(v) for k, v in (s.split("=", 1) for s in a.sets)}
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, CI="1", TI_OFFLINE_CACHE_FILE_PATH=cache,
                    PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH", "")])))
