@@ -4,11 +4,11 @@ Each run is a fresh process that runs the CLI with the protocol's phases wrapped
 recorder call inside a settle counts as record, not settle): start-up (imports, ti.init, the model), pour,
 settle, mobilise, settle2 (the settle after the base drop), measure, diagnose, record (the rerun observer),
 checkpoint and output (the plain files).  Kernel compilation happens inside the first steps; it is measured
-as a run from an empty kernel cache minus a run from the cache that run filled (`--cold`).
+as a run from an empty kernel cache minus a run from the cache that run filled: each commit's first run is that
+cold run (`--cold` is accepted and changes nothing).
 
-    python benchmarks/bench_scene.py soybean_50mm                    # one warm run, phase table
-    python benchmarks/bench_scene.py soybean_50mm --cold             # + cold run: compile = cold - warm
-    python benchmarks/bench_scene.py soybean_50mm --ab be1b0bc,HEAD --repeat 3 --cold
+    python benchmarks/bench_scene.py soybean_50mm                    # a cold and a warm run, phase tables
+    python benchmarks/bench_scene.py soybean_50mm --ab be1b0bc,HEAD --repeat 3
                                                                      # two commits (git worktrees), interleaved
     python benchmarks/bench_scene.py --quick                         # the smoke scene: scale README times
     python benchmarks/bench_scene.py soybean_50mm --kernels          # + per kernel: variants, compile CPU s
@@ -254,7 +254,8 @@ def main(argv=None):
     ap.add_argument("--ab", default="", help="COMMIT_A,COMMIT_B[,...]: run each (worktrees), interleaved; "
                     "ratios against the first")
     ap.add_argument("--repeat", type=int, default=1, help="warm runs per commit (best kept)")
-    ap.add_argument("--cold", action="store_true", help="also one run from an empty kernel cache per commit")
+    ap.add_argument("--cold", action="store_true", help="(always on: each commit's first run, which fills its "
+                    "empty kernel cache, is timed as its cold run)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="the smoke scene, one cold and one warm run")
     ap.add_argument("--kernels", action="store_true", help="with a cold run: per kernel, its compiled variants "
@@ -263,20 +264,15 @@ def main(argv=None):
                     "wall split into a fixed part and a part per grain-step (warm runs)")
     ap.add_argument("--json", default="", help="write every run here")
     a = ap.parse_args(argv)
-    a.cold = a.cold or a.kernels
     if a.quick:
-        a.scene, a.cold = "smoke", True
+        a.scene = "smoke"
     srcs = {c: worktree(c) for c in a.ab.split(",")} if a.ab else {"HEAD(working tree)": ROOT}
     caches = {c: Path(tempfile.mkdtemp(prefix="bench_scene_cache_")) for c in srcs}
     runs = {c: {"cold": None, "warm": []} for c in srcs}
-    if a.cold:
-        for c, src in srcs.items():
-            r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels)
-            runs[c]["cold"] = r
-            print(table(f"{c} cold", r), flush=True)
-    else:                                  # fill each commit's cache first (not timed)
-        for c, src in srcs.items():
-            one_run(src, a.scene, a.sets, caches[c], a.threads)
+    for c, src in srcs.items():         # each commit's first run fills its empty cache: the cold run
+        r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels)
+        runs[c]["cold"] = r
+        print(table(f"{c} cold", r), flush=True)
     for k in range(a.repeat):
         for c, src in srcs.items():
             r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels, a.launches)
