@@ -268,11 +268,10 @@ def main(argv=None):
         a.scene = "smoke"
     srcs = {c: worktree(c) for c in a.ab.split(",")} if a.ab else {"HEAD(working tree)": ROOT}
     caches = {c: Path(tempfile.mkdtemp(prefix="bench_scene_cache_")) for c in srcs}
-    runs = {c: {"cold": None, "warm": []} for c in srcs}
+    runs = {}
     for c, src in srcs.items():         # each commit's first run fills its empty cache: the cold run
-        r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels)
-        runs[c]["cold"] = r
-        print(table(f"{c} cold", r), flush=True)
+        runs[c] = {"cold": one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels), "warm": []}
+        print(table(f"{c} cold", runs[c]["cold"]), flush=True)
     for k in range(a.repeat):
         for c, src in srcs.items():
             r = one_run(src, a.scene, a.sets, caches[c], a.threads, a.kernels, a.launches)
@@ -285,15 +284,12 @@ def main(argv=None):
     for c in srcs:
         w = min(runs[c]["warm"], key=lambda r: r["phases"]["total"])
         best[c] = w["phases"]["total"]
-        line = f"  {c}: warm best {best[c]:.1f} s (runs " + ", ".join(
-            f"{r['phases']['total']:.1f}" for r in runs[c]["warm"]) + ")"
-        if runs[c]["cold"]:
-            cold = runs[c]["cold"]["phases"]["total"]
-            line += f"; cold {cold:.1f} s, compile = cold - warm = {cold - best[c]:.1f} s " \
-                    f"({(cold - best[c]) / best[c] * 100:.0f} % of warm)"
-        print(line)
+        cold = runs[c]["cold"]["phases"]["total"]
+        print(f"  {c}: warm best {best[c]:.1f} s (runs " + ", ".join(
+            f"{r['phases']['total']:.1f}" for r in runs[c]["warm"]) + f"); cold {cold:.1f} s, compile = cold - "
+            f"warm = {cold - best[c]:.1f} s ({(cold - best[c]) / best[c] * 100:.0f} % of warm)")
         if a.kernels:
-            print(kernel_table(runs[c]["cold"], min(runs[c]["warm"], key=lambda r: r["phases"]["total"])))
+            print(kernel_table(runs[c]["cold"], w))
     first = next(iter(best))
     for c in list(best)[1:]:
         print(f"  {first} / {c}, warm best: {best[first] / best[c]:.2f}x")

@@ -22,13 +22,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("compile_kernel", "compile_to_offloads", "offload_to_executable", "full_simplify", "whole_kernel_cse",
-          "cfg_optimization", "lower_ast", "optimize_module", "emit_to_module")
+          "lower_ast", "optimize_module", "emit_to_module")     # (cfg_optimization: off, runtime.CFG_OPTIMIZATION)
 CHILD = r'''
 import json, os, sys, time
 import taichi as ti
 import taichi_silo as ts
-sets = json.loads(sys.argv[2])
-scene = ts.load_scene(sys.argv[1], sets or None)
+from taichi_silo.scene import scene_overrides
+scene = ts.load_scene(sys.argv[1], scene_overrides(json.loads(sys.argv[2])) or None)   # as the CLI's --set
 t0 = time.perf_counter()
 r = ts.run(scene, seed=0, record=False, threads=int(sys.argv[3]) or None)
 print("@@", json.dumps(dict(wall=time.perf_counter() - t0, status=r.status, levels=len(r.levels))), flush=True)
@@ -51,14 +51,6 @@ def parse(text: str) -> dict:
     return out
 
 
-def _value(text: str):
-    """A --set value as the scene's TOML would read it: a number or boolean, else the text itself."""
-    try:
-        return json.loads(text)
-    except ValueError:
-        return text
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scene", nargs="?", default="soybean_50mm")
@@ -66,11 +58,10 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
-    sets = {k: _value(v) for k, v in (s.split("=", 1) for s in a.sets)}
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, CI="1", TI_OFFLINE_CACHE_FILE_PATH=cache,
                    PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH", "")])))
-        p = subprocess.run([sys.executable, "-c", CHILD, a.scene, json.dumps(sets), str(a.threads)], env=env,
+        p = subprocess.run([sys.executable, "-c", CHILD, a.scene, json.dumps(a.sets), str(a.threads)], env=env,
                            capture_output=True, text=True)
     if p.returncode != 0 or "@@" not in p.stdout:
         raise SystemExit(f"compile_passes: the run of {a.scene} failed (exit {p.returncode}): "
