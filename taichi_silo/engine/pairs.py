@@ -10,7 +10,10 @@ Contract
   registers; the same arithmetic and sum order as ``_pair_one``, so the same bits.  Two Taichi facts it depends
   on: ``+=`` on a field is an atomic add in a parallel loop (a compare-and-swap loop for f64), so sums are
   written ``a[i] = a[i] + x``; and a non-static loop reading back the scratch the unrolled law had just written
-  returned zeros (cause not isolated), so the read-back is unrolled too.
+  returned zeros (cause not isolated), so the read-back is unrolled too.  The law (``_lanes_law``) is a Taichi
+  real function: Taichi's IR passes run on it apart from the kernel that calls it (its whole-kernel CSE costs the
+  kernel's size times the duplicates it removes), and LLVM inlines it back, so the machine code and the bits are
+  those of an inlined ti.func and the team kernel compiles in about a fifth less time (docs/performance.md).
 - Relative vectors are formed in f64 and then cast, so f32 resolves an overlap as well far from the origin.
 """
 import taichi as ti
@@ -240,9 +243,9 @@ class Pairs:
                             self.rfac[q] = self.lane_buf[b + 10 * w + l]
                 base += w
 
-    @ti.func
-    def _lanes_law(self, base, m, dt, kna, knb, t, w: ti.template(), zeta, kt_r, et_r, mu, cap_v, e_star,
-                   g_star):
+    @ti.real_func   # (module docstring) its arguments are cast to these types: each is of that type already
+    def _lanes_law(self, base: ti.i32, m: ti.i32, dt: float, kna: float, knb: float, t: ti.i32, w: ti.template(),
+                   zeta: float, kt_r: float, et_r: float, mu: float, cap_v: float, e_star: float, g_star: float):
         """The law of contacts base..base+w-1 of thread t's list (lanes past m repeat contact m-1), results
         to ``lane_buf[2 t + 1]``: loads first, then straight-line arithmetic per lane, then consecutive stores."""
         # thread t's scratch: 11 rows of w slots; t bounded so that LLVM sees b + k as consecutive slots
