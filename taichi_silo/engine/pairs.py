@@ -13,7 +13,8 @@ Contract
   returned zeros (cause not isolated), so the read-back is unrolled too.  The law (``_lanes_law``) is a Taichi
   real function: Taichi's IR passes run on it apart from the kernel that calls it (its whole-kernel CSE costs the
   kernel's size times the duplicates it removes), and LLVM inlines it back, so the machine code and the bits are
-  those of an inlined ti.func and the team kernel compiles in about a fifth less time (docs/performance.md).
+  those of an inlined ti.func, and the two step loops compile in about a quarter less time (docs/performance.md).
+  Taichi 1.7.4 crashes on a real function whose callees branch, so the other parts stay ti.funcs.
 - Relative vectors are formed in f64 and then cast, so f32 resolves an overlap as well far from the origin.
 """
 import taichi as ti
