@@ -14,7 +14,8 @@ Contract
   real function: Taichi's IR passes run on it apart from the kernel that calls it (its whole-kernel CSE costs the
   kernel's size times the duplicates it removes), and LLVM inlines it back, so the machine code and the bits are
   those of an inlined ti.func, and the two step loops compile in about a quarter less time (docs/performance.md).
-  Taichi 1.7.4 crashes on a real function whose callees branch, so the other parts stay ti.funcs.
+  Taichi 1.7.4 crashes on a real function whose ti.func callees branch at run time (beside a vector local, or two
+  calls deep: benchmarks/experiments/real_func_branch.py), so the other parts stay ti.funcs.
 - Relative vectors are formed in f64 and then cast, so f32 resolves an overlap as well far from the origin.
 """
 import taichi as ti
